@@ -1,0 +1,7 @@
+# Shared libraries of all three services. Each folder: include/pp/<name>/ is
+# the public, documented interface; src/ is private.
+add_subdirectory(util)     # pp::util    clocks, hashing, stats, processes, signals
+add_subdirectory(log)      # pp::log     spdlog set-up, rate-limited summaries
+add_subdirectory(dds)      # pp::dds     RAII layer over the Cyclone DDS C API
+add_subdirectory(msgs)     # pp::msgs    topic registry, message helpers and checks
+add_subdirectory(config)   # pp::config  protobuf text configs, validation, overrides

@@ -1,0 +1,114 @@
+#include "pp/dds/endpoint.hpp"
+
+#include "pp/dds/waitset.hpp"
+#include "pp/util/time.hpp"
+
+namespace pp::dds {
+
+Entity::~Entity() {
+  if (handle_ > 0) dds_delete(handle_);
+}
+
+Entity& Entity::operator=(Entity&& other) noexcept {
+  if (this != &other) {
+    if (handle_ > 0) dds_delete(handle_);
+    handle_ = other.handle_;
+    other.handle_ = 0;
+  }
+  return *this;
+}
+
+namespace {
+std::string where(const std::string& topic, const QosSpec& qos) {
+  return "topic '" + topic + "' (QoS " + (qos.name.empty() ? std::string("custom") : qos.name) + ": " +
+         describe(qos) + ")";
+}
+}  // namespace
+
+UntypedWriter::UntypedWriter(Participant& participant, const dds_topic_descriptor_t* descriptor,
+                             const std::string& topic, const QosSpec& qos)
+    : topic_(topic), qos_(qos) {
+  dds_entity_t t = participant.topic(descriptor, topic);
+  Qos q(qos);
+  entity_ = Entity(check(dds_create_writer(participant.publisher(), t, q.get(), nullptr),
+                         "creating writer on " + where(topic, qos)));
+}
+
+Status UntypedWriter::write_raw(const void* sample) noexcept {
+  dds_return_t rc = dds_write(entity_.handle(), sample);
+  if (rc == DDS_RETCODE_OK) {
+    counters_.ok.fetch_add(1, std::memory_order_relaxed);
+    return Status::kOk;
+  }
+  if (rc == DDS_RETCODE_TIMEOUT) {
+    counters_.timeouts.fetch_add(1, std::memory_order_relaxed);
+    return Status::kTimeout;
+  }
+  counters_.errors.fetch_add(1, std::memory_order_relaxed);
+  return Status::kError;
+}
+
+uint32_t UntypedWriter::matched_readers() const {
+  dds_publication_matched_status_t st{};
+  if (dds_get_publication_matched_status(entity_.handle(), &st) < 0) return 0;
+  return st.current_count;
+}
+
+bool UntypedWriter::wait_for_readers(uint32_t count, int64_t timeout_ns) const {
+  const int64_t deadline = mono_ns() + timeout_ns;
+  // A status condition on publication-matched wakes us on every change.
+  dds_entity_t ws = dds_create_waitset(DDS_CYCLONEDDS_HANDLE);
+  dds_set_status_mask(entity_.handle(), DDS_PUBLICATION_MATCHED_STATUS);
+  dds_waitset_attach(ws, entity_.handle(), 0);
+  bool ok = false;
+  for (;;) {
+    if (matched_readers() >= count) {
+      ok = true;
+      break;
+    }
+    int64_t left = deadline - mono_ns();
+    if (left <= 0) break;
+    dds_waitset_wait(ws, nullptr, 0, left);
+  }
+  dds_waitset_detach(ws, entity_.handle());
+  dds_delete(ws);
+  return ok;
+}
+
+void UntypedWriter::assert_liveliness() noexcept { dds_assert_liveliness(entity_.handle()); }
+
+UntypedReader::UntypedReader(Participant& participant, const dds_topic_descriptor_t* descriptor,
+                             const std::string& topic, const QosSpec& qos)
+    : topic_(topic), qos_(qos) {
+  dds_entity_t t = participant.topic(descriptor, topic);
+  Qos q(qos);
+  entity_ = Entity(check(dds_create_reader(participant.subscriber(), t, q.get(), nullptr),
+                         "creating reader on " + where(topic, qos)));
+}
+
+ReaderEvents UntypedReader::events() const {
+  ReaderEvents ev;
+  dds_requested_deadline_missed_status_t dl{};
+  if (dds_get_requested_deadline_missed_status(entity_.handle(), &dl) == 0) ev.deadline_missed_total = dl.total_count;
+  dds_liveliness_changed_status_t lv{};
+  if (dds_get_liveliness_changed_status(entity_.handle(), &lv) == 0) {
+    ev.alive_writers = lv.alive_count;
+    ev.not_alive_writers = lv.not_alive_count;
+  }
+  dds_subscription_matched_status_t m{};
+  if (dds_get_subscription_matched_status(entity_.handle(), &m) == 0) ev.matched_writers = m.current_count;
+  return ev;
+}
+
+int UntypedReader::take_loan(void** samples, dds_sample_info_t* infos, int max) noexcept {
+  samples[0] = nullptr;
+  int n = dds_take(entity_.handle(), samples, infos, static_cast<size_t>(max), static_cast<uint32_t>(max));
+  if (n < 0) counters_.errors.fetch_add(1, std::memory_order_relaxed);
+  return n;
+}
+
+void UntypedReader::return_loan(void** samples, int count) noexcept {
+  dds_return_loan(entity_.handle(), samples, count);
+}
+
+}  // namespace pp::dds

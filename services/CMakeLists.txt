@@ -1,0 +1,5 @@
+# One folder per service: its config schema now; its library (the service
+# logic, linked by tests) and thin main as the service issues land.
+add_subdirectory(camera_encoder)
+add_subdirectory(policy_trunk)
+add_subdirectory(franka_bridge)

@@ -1,0 +1,2 @@
+pp_add_config_proto(pp_camera_encoder_config camera_encoder.proto)
+add_library(pp::camera_encoder_config ALIAS pp_camera_encoder_config)

@@ -1,0 +1,2 @@
+pp_add_config_proto(pp_franka_bridge_config franka_bridge.proto)
+add_library(pp::franka_bridge_config ALIAS pp_franka_bridge_config)

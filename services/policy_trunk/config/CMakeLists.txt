@@ -1,0 +1,2 @@
+pp_add_config_proto(pp_policy_trunk_config policy_trunk.proto)
+add_library(pp::policy_trunk_config ALIAS pp_policy_trunk_config)

@@ -1,0 +1,11 @@
+# Command-line tools: ppctl, the loopback demo, the DDS benchmark.
+add_library(pp_tool_common INTERFACE)
+target_compile_definitions(pp_tool_common INTERFACE
+  PP_DEFAULT_CYCLONE_CONFIG="${PP_SOURCE_DIR}/deploy/dds/loopback.xml")
+target_link_libraries(pp_tool_common INTERFACE pp::dds pp::msgs pp::util pp::log pp::warnings)
+
+add_executable(ppctl ppctl/ppctl.cpp)
+target_link_libraries(ppctl PRIVATE pp_tool_common)
+
+add_executable(pp_loopback_demo demo/loopback_demo.cpp)
+target_link_libraries(pp_loopback_demo PRIVATE pp_tool_common)

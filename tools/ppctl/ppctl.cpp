@@ -1,0 +1,232 @@
+// ppctl: look at a running Patch Policy system through DDS.
+//
+//   ppctl list                 participants, topics, types and endpoints (built-in topics)
+//   ppctl echo TOPIC           one decoded line per sample
+//   ppctl hz TOPIC             rate, sample size and age per window
+//
+// Exit codes: 0 ok, 1 nothing received before --timeout, 2 bad usage.
+
+#include <algorithm>
+#include <atomic>
+#include <cstdio>
+#include <map>
+#include <set>
+#include <string>
+
+#include "../common/dds_flags.hpp"
+#include "pp/dds/discovery.hpp"
+#include "pp/dds/endpoint.hpp"
+#include "pp/dds/waitset.hpp"
+#include "pp/msgs/registry.hpp"
+#include "pp/util/args.hpp"
+#include "pp/util/process.hpp"
+#include "pp/util/stats.hpp"
+#include "pp/util/time.hpp"
+
+namespace {
+
+const char* kUsage =
+    "usage: ppctl [flags] list | echo TOPIC | hz TOPIC\n"
+    "\n"
+    "  list              participants, topics, types and endpoints on the domain\n"
+    "  echo TOPIC        print a one-line summary of each sample\n"
+    "  hz TOPIC          print rate, sample size and age (now - header.publish_ns) per window\n"
+    "\n"
+    "TOPIC is a topic name (pp/patch_features) or a type name (PatchFeatures).\n"
+    "\n"
+    "flags:\n"
+    "  --wait-ms MS      list: stop when nothing new was discovered for MS (default 1000)\n"
+    "  --count N         echo: stop after N samples; hz: after N windows (default: until Ctrl-C)\n"
+    "  --timeout-s S     stop after S seconds; exit 1 if nothing arrived (default: none)\n"
+    "  --window-s S      hz: window length (default 1)\n";
+
+// Set from the signal thread (SIGINT/SIGTERM) or when --count is reached.
+std::atomic<bool> g_stop{false};
+std::atomic<pp::dds::GuardCondition*> g_guard{nullptr};
+
+int cmd_list(pp::dds::Participant& participant, const pp::Args& args) {
+  pp::dds::Discovery discovery(participant);
+  const int64_t quiet = args.get_int("wait-ms", 1000) * pp::kNsPerMs;
+  auto snap = discovery.collect(quiet, std::max<int64_t>(quiet * 5, 5 * pp::kNsPerS));
+
+  const std::string own = pp::dds::guid_to_string([&] {
+    dds_guid_t g{};
+    dds_get_guid(participant.handle(), &g);
+    return g;
+  }());
+
+  std::printf("participants (%zu):\n", snap.participants.size());
+  for (const auto& p : snap.participants) {
+    std::printf("  %s  %s%s\n", p.guid.c_str(), p.user_data.empty() ? "(no user data)" : p.user_data.c_str(),
+                p.guid == own ? "  [this ppctl]" : "");
+  }
+
+  struct TopicRow {
+    std::set<std::string> types;
+    int writers = 0, readers = 0;
+    std::set<std::string> qos, partitions;
+  };
+  std::map<std::string, TopicRow> rows;
+  for (const auto& e : snap.endpoints) {
+    if (e.participant_guid == own) continue;
+    auto& r = rows[e.topic];
+    r.types.insert(e.type);
+    (e.is_writer ? r.writers : r.readers)++;
+    r.qos.insert(std::string(e.is_writer ? "W:" : "R:") + e.qos);
+    r.partitions.insert(e.partitions.empty() ? "(default)" : e.partitions);
+  }
+  std::printf("topics (%zu):\n", rows.size());
+  for (const auto& [topic, r] : rows) {
+    std::string types, qos, parts;
+    for (const auto& t : r.types) types += (types.empty() ? "" : " | ") + t;
+    for (const auto& q : r.qos) qos += (qos.empty() ? "" : " ") + q;
+    for (const auto& p : r.partitions) parts += (parts.empty() ? "" : ",") + p;
+    std::printf("  %-22s %-26s writers=%d readers=%d partitions=%s qos=%s\n", topic.c_str(), types.c_str(), r.writers,
+                r.readers, parts.c_str(), qos.c_str());
+  }
+  auto conflicts = pp::msgs::type_conflicts(snap);
+  for (const auto& c : conflicts) std::printf("TYPE MISMATCH: %s\n", c.c_str());
+  std::printf("endpoints (%zu):\n", snap.endpoints.size());
+  for (const auto& e : snap.endpoints) {
+    if (e.participant_guid == own) continue;
+    std::printf("  %s %s %s %s participant=%s\n", e.is_writer ? "writer" : "reader", e.guid.c_str(), e.topic.c_str(),
+                e.type.c_str(), e.participant_guid.c_str());
+  }
+  return 0;
+}
+
+// Runs `on_sample(sample, bytes)` for each sample of `info`'s topic; every
+// `window_ns` calls on_window(). Returns the number of samples.
+template <class OnSample, class OnWindow>
+uint64_t receive(pp::dds::Participant& participant, const pp::msgs::TopicInfo& info, int64_t timeout_ns,
+                 int64_t window_ns, OnSample&& on_sample, OnWindow&& on_window) {
+  pp::dds::QosSpec qos = pp::dds::profile(info.profile);
+  pp::dds::UntypedReader reader(participant, info.descriptor, info.topic, qos);
+  pp::dds::GuardCondition guard(participant);
+  g_guard = &guard;
+  if (g_stop) guard.trigger();
+  pp::dds::WaitSet ws(participant);
+  uint64_t received = 0;
+  ws.on_data(reader, [&] {
+    constexpr int kBatch = 16;
+    void* samples[kBatch];
+    dds_sample_info_t infos[kBatch];
+    int n = reader.take_loan(samples, infos, kBatch);
+    for (int i = 0; i < n; ++i) {
+      if (!infos[i].valid_data) continue;
+      ++received;
+      on_sample(samples[i], info.size_bytes(samples[i]));
+    }
+    if (n > 0) reader.return_loan(samples, n);
+  });
+  ws.on_guard(guard, [] {});
+  const int64_t start = pp::mono_ns();
+  int64_t next_window = start + window_ns;
+  while (!g_stop) {
+    int64_t now = pp::mono_ns();
+    if (timeout_ns > 0 && now - start >= timeout_ns) break;
+    if (now >= next_window) {
+      if (!on_window()) break;
+      next_window += window_ns;
+    }
+    int64_t wait = next_window - now;
+    if (timeout_ns > 0) wait = std::min(wait, start + timeout_ns - now);
+    ws.dispatch(std::max<int64_t>(wait, 0));
+  }
+  g_guard = nullptr;
+  return received;
+}
+
+int cmd_echo(pp::dds::Participant& participant, const pp::msgs::TopicInfo& info, const pp::Args& args) {
+  const long long count = args.get_int("count", 0);
+  long long seen = 0;
+  uint64_t n = receive(
+      participant, info, static_cast<int64_t>(args.get_double("timeout-s", 0) * 1e9), pp::kNsPerS,
+      [&](const void* sample, size_t bytes) {
+        const char* problem = info.check(sample);
+        const auto& h = pp::msgs::header(sample);
+        double age_ms = static_cast<double>(pp::wall_ns() - h.publish_ns) / 1e6;
+        std::printf("%s %s  [%zu B, age %.2f ms]%s%s\n", info.topic, info.summary(sample).c_str(), bytes, age_ms,
+                    problem ? "  MALFORMED: " : "", problem ? problem : "");
+        std::fflush(stdout);
+        if (count > 0 && ++seen >= count) g_stop = true;
+      },
+      [] { return true; });
+  return n > 0 ? 0 : 1;
+}
+
+int cmd_hz(pp::dds::Participant& participant, const pp::msgs::TopicInfo& info, const pp::Args& args) {
+  const long long count = args.get_int("count", 0);
+  const double window_s = args.get_double("window-s", 1.0);
+  if (window_s <= 0) throw pp::ConfigError("flag --window-s: expected > 0, got " + std::to_string(window_s));
+  pp::RateMeter rate;
+  pp::LatencyWindow age(8192);
+  std::map<std::string, uint64_t> last_seq;
+  uint64_t gaps = 0;
+  long long windows = 0;
+  uint64_t n = receive(
+      participant, info, static_cast<int64_t>(args.get_double("timeout-s", 0) * 1e9),
+      static_cast<int64_t>(window_s * 1e9),
+      [&](const void* sample, size_t bytes) {
+        const auto& h = pp::msgs::header(sample);
+        rate.tick(pp::mono_ns(), bytes);
+        age.record(pp::wall_ns() - h.publish_ns);
+        auto& last = last_seq[std::string(h.source_id) + "/" + info.key(sample)];
+        if (last != 0 && h.seq > last + 1) gaps += h.seq - last - 1;
+        last = h.seq;
+      },
+      [&] {
+        auto r = rate.take(pp::mono_ns());
+        auto a = age.summarize();
+        age.clear();
+        std::printf("%s: %.2f Hz  %.1f KB/sample  %.2f MB/s  age p50 %.3f ms  max %.3f ms  seq gaps %llu\n", info.topic,
+                    r.hz, r.events ? r.bytes_per_s / r.hz / 1024.0 : 0.0, r.bytes_per_s / 1e6,
+                    static_cast<double>(a.p50_ns) / 1e6, static_cast<double>(a.max_ns) / 1e6,
+                    static_cast<unsigned long long>(gaps));
+        std::fflush(stdout);
+        return !(count > 0 && ++windows >= count);
+      });
+  return n > 0 ? 0 : 1;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  try {
+    pp::Args args(argc, argv, {"domain", "partition", "cyclone", "wait-ms", "count", "timeout-s", "window-s"},
+                  {"help"});
+    if (args.has("help") || args.positional().empty()) {
+      std::printf("%s%s", kUsage, pp::tools::kDdsFlagsHelp);
+      return args.has("help") ? 0 : 2;
+    }
+    const std::string cmd = args.positional()[0];
+    const pp::msgs::TopicInfo* info = nullptr;
+    if (cmd == "echo" || cmd == "hz") {
+      if (args.positional().size() != 2) {
+        std::fprintf(stderr, "ppctl %s: expected one TOPIC\n", cmd.c_str());
+        return 2;
+      }
+      info = pp::msgs::find_topic(args.positional()[1]);
+      if (info == nullptr) {
+        std::fprintf(stderr, "ppctl %s: unknown topic or type '%s'; known topics: %s\n", cmd.c_str(),
+                     args.positional()[1].c_str(), pp::msgs::topic_names().c_str());
+        return 2;
+      }
+    } else if (cmd != "list") {
+      std::fprintf(stderr, "ppctl: unknown command '%s'; expected list, echo or hz\n", cmd.c_str());
+      return 2;
+    }
+    // Before any DDS thread exists, so that every thread inherits the mask.
+    pp::ShutdownSignal signals([](int) {
+      g_stop = true;
+      if (auto* g = g_guard.load()) g->trigger();
+    });
+    pp::dds::Participant participant(pp::tools::dds_options(args, "ppctl"));
+    if (cmd == "list") return cmd_list(participant, args);
+    if (cmd == "echo") return cmd_echo(participant, *info, args);
+    return cmd_hz(participant, *info, args);
+  } catch (const pp::Error& e) {
+    std::fprintf(stderr, "ppctl: %s\n", e.what());
+    return 2;
+  }
+}
