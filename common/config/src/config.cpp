@@ -161,7 +161,9 @@ void validate_message(gp::Message& msg, const std::string& prefix, const std::st
       continue;
     }
     if (!has_rule) continue;
-    if (is_numeric(f)) {
+    // Numeric rules hold for values given in the file and for schema
+    // defaults; an unset field without default means "not overridden".
+    if (is_numeric(f) && (r->HasField(msg, f) || f->has_default_value())) {
       double v = numeric_value(msg, f, 0);
       if (rule.has_min() && v < rule.min()) errors.push_back(name + ": expected >= " + number_text(rule.min()) + ", got " + number_text(v));
       if (rule.has_max() && v > rule.max()) errors.push_back(name + ": expected <= " + number_text(rule.max()) + ", got " + number_text(v));

@@ -1,0 +1,27 @@
+# One test binary (fast to build on two cores) plus the helper process that
+# plays the other side of the cross-process tests.
+find_package(GTest REQUIRED)
+include(GoogleTest)
+
+add_executable(pp_test_peer peer.cpp)
+target_link_libraries(pp_test_peer PRIVATE pp_tool_common)
+
+add_executable(pp_tests support.cpp test_dds.cpp test_config.cpp test_tools.cpp)
+target_link_libraries(pp_tests PRIVATE pp::dds pp::msgs pp::config pp::log pp::util
+  pp::camera_encoder_config pp::policy_trunk_config pp::franka_bridge_config
+  GTest::gtest GTest::gtest_main pp::warnings)
+target_compile_definitions(pp_tests PRIVATE
+  PP_TEST_CYCLONE_CONFIG="${PP_SOURCE_DIR}/deploy/dds/loopback.xml"
+  PP_TEST_PEER="$<TARGET_FILE:pp_test_peer>"
+  PP_TEST_PPCTL="$<TARGET_FILE:ppctl>"
+  PP_TEST_DEMO="$<TARGET_FILE:pp_loopback_demo>"
+  PP_TEST_SOURCE_DIR="${PP_SOURCE_DIR}")
+add_dependencies(pp_tests pp_test_peer ppctl pp_loopback_demo)
+
+gtest_add_tests(TARGET pp_tests TEST_LIST pp_test_names)
+set_tests_properties(${pp_test_names} PROPERTIES TIMEOUT 120)
+# The zero-loss stream and the timing-sensitive event tests run alone, so a
+# parallel ctest does not starve them of the two cores.
+set_tests_properties(FeaturesStream.TwoMegabytesAt30HzZeroLoss Events.DeadlineMissedFiresWhenWriterStops
+  Events.LivelinessLostWhenWriterProcessIsKilled Demo.LoopbackDemoRunsAndEveryTopicArrives
+  PROPERTIES RUN_SERIAL TRUE)
