@@ -281,10 +281,11 @@ TEST(BadInput, ReaderDropsAndCountsMalformedSamples) {
   send_and_wait(synth.action_chunk(4));
   EXPECT_EQ(delivered, std::vector<uint64_t>{4});
   EXPECT_GE(r.counters().invalid.load(), 2u);
-  // The typed writer refuses the same samples before they leave.
+  // A checking writer refuses the wrong shape before it leaves; values (NaN)
+  // are checked where they are received, the trust boundary.
   Writer<pp_msg_ActionChunk> checked(p);
-  EXPECT_EQ(checked.write(nan), Status::kInvalid);
   EXPECT_EQ(checked.write(shape), Status::kInvalid);
+  EXPECT_EQ(checked.counters().invalid.load(), 1u);
 }
 
 TEST(BadInput, PeerWithMismatchedTypeIsReportedAndIgnored) {
@@ -392,6 +393,7 @@ TEST(Checks, SyntheticSamplesAreWellFormedAndDamageIsFound) {
   std::memcpy(payload.data() + 400, &inf, 4);
   pp::msgs::borrow(f.payload, payload.data(), payload.size());
   EXPECT_STREQ(pp::msgs::check(f), "payload holds NaN or Inf");
+  EXPECT_EQ(pp::msgs::check(f, false), nullptr) << "shape-only check ignores values";
 
   pp_msg_CameraFrame c = s.camera_frame(3);
   c.encoding = pp_msg_IMAGE_ENCODING_JPEG;

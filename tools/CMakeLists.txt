@@ -9,3 +9,6 @@ target_link_libraries(ppctl PRIVATE pp_tool_common)
 
 add_executable(pp_loopback_demo demo/loopback_demo.cpp)
 target_link_libraries(pp_loopback_demo PRIVATE pp_tool_common)
+
+add_executable(pp_dds_bench bench/dds_bench.cpp)
+target_link_libraries(pp_dds_bench PRIVATE pp_tool_common)

@@ -108,16 +108,15 @@ uint64_t receive(pp::dds::Participant& participant, const pp::msgs::TopicInfo& i
   pp::dds::WaitSet ws(participant);
   uint64_t received = 0;
   ws.on_data(reader, [&] {
-    constexpr int kBatch = 16;
-    void* samples[kBatch];
-    dds_sample_info_t infos[kBatch];
-    int n = reader.take_loan(samples, infos, kBatch);
-    for (int i = 0; i < n; ++i) {
-      if (!infos[i].valid_data) continue;
-      ++received;
-      on_sample(samples[i], info.size_bytes(samples[i]));
+    for (;;) {
+      const int n = reader.take();
+      for (int i = 0; i < n; ++i) {
+        if (!reader.info(i).valid_data) continue;
+        ++received;
+        on_sample(reader.sample(i), info.size_bytes(reader.sample(i)));
+      }
+      if (n < reader.batch()) break;
     }
-    if (n > 0) reader.return_loan(samples, n);
   });
   ws.on_guard(guard, [] {});
   const int64_t start = pp::mono_ns();

@@ -78,12 +78,20 @@ bool UntypedWriter::wait_for_readers(uint32_t count, int64_t timeout_ns) const {
 void UntypedWriter::assert_liveliness() noexcept { dds_assert_liveliness(entity_.handle()); }
 
 UntypedReader::UntypedReader(Participant& participant, const dds_topic_descriptor_t* descriptor,
-                             const std::string& topic, const QosSpec& qos)
-    : topic_(topic), qos_(qos) {
+                             const std::string& topic, const QosSpec& qos, int batch)
+    : topic_(topic), qos_(qos), descriptor_(descriptor) {
   dds_entity_t t = participant.topic(descriptor, topic);
   Qos q(qos);
   entity_ = Entity(check(dds_create_reader(participant.subscriber(), t, q.get(), nullptr),
                          "creating reader on " + where(topic, qos)));
+  const size_t n = static_cast<size_t>(batch > 0 ? batch : 1);
+  infos_.resize(n);
+  for (size_t i = 0; i < n; ++i) samples_.push_back(dds_alloc(descriptor->m_size));  // zeroed
+}
+
+UntypedReader::~UntypedReader() {
+  entity_ = Entity();  // delete the reader before the samples it fills
+  for (void* s : samples_) dds_sample_free(s, descriptor_, DDS_FREE_ALL);
 }
 
 ReaderEvents UntypedReader::events() const {
@@ -100,15 +108,11 @@ ReaderEvents UntypedReader::events() const {
   return ev;
 }
 
-int UntypedReader::take_loan(void** samples, dds_sample_info_t* infos, int max) noexcept {
-  samples[0] = nullptr;
-  int n = dds_take(entity_.handle(), samples, infos, static_cast<size_t>(max), static_cast<uint32_t>(max));
+int UntypedReader::take() noexcept {
+  int n = dds_take(entity_.handle(), samples_.data(), infos_.data(), samples_.size(),
+                   static_cast<uint32_t>(samples_.size()));
   if (n < 0) counters_.errors.fetch_add(1, std::memory_order_relaxed);
   return n;
-}
-
-void UntypedReader::return_loan(void** samples, int count) noexcept {
-  dds_return_loan(entity_.handle(), samples, count);
 }
 
 }  // namespace pp::dds

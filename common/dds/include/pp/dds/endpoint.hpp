@@ -10,7 +10,10 @@
 ///   static constexpr const char* kTopic;     // default topic name
 ///   static constexpr const char* kProfile;   // default QoS profile
 ///   static size_t size_bytes(const T&);      // approximate serialized size
-///   static const char* check(const T&);      // nullptr if well-formed, else why not
+///   static const char* check(const T&, bool values);  // nullptr if well-formed, else why not
+///
+/// Writers check the shape (check(s, false), O(1)); readers, the trust
+/// boundary, also check the values (finite numbers, O(payload)).
 ///
 /// Hot-path calls (write, take) return Status and never throw; construction
 /// throws DdsError with the topic name and QoS.
@@ -21,6 +24,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <string>
+#include <vector>
 
 #include "pp/dds/error.hpp"
 #include "pp/dds/participant.hpp"
@@ -60,6 +64,9 @@ struct EndpointOptions {
   std::string topic;                    ///< empty: TopicTraits<T>::kTopic
   size_t max_sample_bytes = 64u << 20;  ///< larger samples are refused / dropped
   bool check_samples = true;            ///< run TopicTraits<T>::check on each sample
+  /// Samples a reader takes per call; they are allocated once and reused, so
+  /// after warm-up receiving allocates nothing on our side.
+  int take_batch = 8;
 };
 
 /// Writer without a type; Writer<T> adds type safety and the checks.
@@ -107,7 +114,7 @@ class Writer : public UntypedWriter {
       counters_.too_large.fetch_add(1, std::memory_order_relaxed);
       return Status::kTooLarge;
     }
-    if (options_.check_samples && TopicTraits<T>::check(sample) != nullptr) {
+    if (options_.check_samples && TopicTraits<T>::check(sample, false) != nullptr) {
       counters_.invalid.fetch_add(1, std::memory_order_relaxed);
       return Status::kInvalid;
     }
@@ -129,8 +136,12 @@ struct ReaderEvents {
 /// Reader without a type; Reader<T> adds type safety and the checks.
 class UntypedReader {
  public:
+  /// `batch`: samples taken per call of take(); allocated here, once.
   UntypedReader(Participant& participant, const dds_topic_descriptor_t* descriptor,
-                const std::string& topic, const QosSpec& qos);
+                const std::string& topic, const QosSpec& qos, int batch = 8);
+  ~UntypedReader();
+  UntypedReader(const UntypedReader&) = delete;
+  UntypedReader& operator=(const UntypedReader&) = delete;
   dds_entity_t handle() const noexcept { return entity_.handle(); }
   const std::string& topic() const noexcept { return topic_; }
   const QosSpec& qos() const noexcept { return qos_; }
@@ -139,10 +150,14 @@ class UntypedReader {
   ReaderEvents events() const;
   const EndpointCounters& counters() const noexcept { return counters_; }
 
-  /// Loans up to `max` samples (dds_take with loan). Returns the count, or a
-  /// negative dds_return_t. Release them with return_loan.
-  int take_loan(void** samples, dds_sample_info_t* infos, int max) noexcept;
-  void return_loan(void** samples, int count) noexcept;
+  /// Takes up to batch samples into the reader's own, reused sample buffers
+  /// (Cyclone deserialises into them and keeps sequence buffers that are
+  /// large enough, as ddsperf does). Returns the count, or a negative
+  /// dds_return_t; sample(i) and info(i) are valid until the next take().
+  int take() noexcept;
+  const void* sample(int i) const noexcept { return samples_[static_cast<size_t>(i)]; }
+  const dds_sample_info_t& info(int i) const noexcept { return infos_[static_cast<size_t>(i)]; }
+  int batch() const noexcept { return static_cast<int>(samples_.size()); }
 
  protected:
   EndpointCounters counters_;
@@ -151,6 +166,9 @@ class UntypedReader {
   std::string topic_;
   QosSpec qos_;
   Entity entity_;
+  const dds_topic_descriptor_t* descriptor_;
+  std::vector<void*> samples_;
+  std::vector<dds_sample_info_t> infos_;
 };
 
 template <class T>
@@ -160,40 +178,36 @@ class Reader : public UntypedReader {
       : Reader(participant, profile(TopicTraits<T>::kProfile), std::move(options)) {}
   Reader(Participant& participant, const QosSpec& qos, EndpointOptions options = {})
       : UntypedReader(participant, TopicTraits<T>::descriptor(),
-                      options.topic.empty() ? TopicTraits<T>::kTopic : options.topic, qos),
+                      options.topic.empty() ? TopicTraits<T>::kTopic : options.topic, qos, options.take_batch),
         options_(std::move(options)) {}
 
   /// Takes every available sample and calls fn(const T&, const
   /// dds_sample_info_t&) for each one that is valid data, within the size
   /// limit and passes the type's check; the others are counted and dropped.
-  /// Returns the number delivered. No allocation on our side (loans).
+  /// Returns the number delivered. After warm-up no allocation on our side;
+  /// Cyclone allocates only when a sequence outgrows its buffer.
   template <class F>
   size_t take_each(F&& fn) noexcept {
-    constexpr int kBatch = 16;
-    void* samples[kBatch];
-    dds_sample_info_t infos[kBatch];
     size_t delivered = 0;
     for (;;) {
-      samples[0] = nullptr;
-      int n = take_loan(samples, infos, kBatch);
+      const int n = take();
       if (n <= 0) break;
       for (int i = 0; i < n; ++i) {
-        if (!infos[i].valid_data) continue;
-        const T& s = *static_cast<const T*>(samples[i]);
+        if (!info(i).valid_data) continue;
+        const T& s = *static_cast<const T*>(sample(i));
         if (TopicTraits<T>::size_bytes(s) > options_.max_sample_bytes) {
           counters_.too_large.fetch_add(1, std::memory_order_relaxed);
           continue;
         }
-        if (options_.check_samples && TopicTraits<T>::check(s) != nullptr) {
+        if (options_.check_samples && TopicTraits<T>::check(s, true) != nullptr) {
           counters_.invalid.fetch_add(1, std::memory_order_relaxed);
           continue;
         }
         counters_.ok.fetch_add(1, std::memory_order_relaxed);
         ++delivered;
-        fn(s, infos[i]);
+        fn(s, info(i));
       }
-      return_loan(samples, n);
-      if (n < kBatch) break;
+      if (n < batch()) break;
     }
     return delivered;
   }

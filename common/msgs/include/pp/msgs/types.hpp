@@ -25,13 +25,14 @@ inline constexpr const char* kEncoderStatusTopic = "pp/encoder_status";
 inline constexpr const char* kServiceStatusTopic = "pp/service_status";
 
 // Per-type functions, defined in msgs.cpp. size_bytes: the struct plus its
-// sequences' contents (close to the serialized size). check: nullptr when the
-// sample is well-formed (non-empty key, enums in range, sequence lengths that
-// agree with the declared shape, finite numbers), else a static description of
-// the first problem found. Both are O(payload) and allocate nothing.
+// sequences' contents (close to the serialized size), O(1). check: nullptr
+// when the sample is well-formed (non-empty key, enums in range, sequence
+// lengths that agree with the declared shape and, with `values`, finite
+// numbers), else a static description of the first problem found. O(1)
+// without `values`, O(payload) with; allocates nothing.
 #define PP_MSGS_DECLARE(T)                        \
   size_t size_bytes(const T& s) noexcept;         \
-  const char* check(const T& s) noexcept;
+  const char* check(const T& s, bool values = true) noexcept;
 PP_MSGS_DECLARE(pp_msg_CameraFrame)
 PP_MSGS_DECLARE(pp_msg_PatchFeatures)
 PP_MSGS_DECLARE(pp_msg_Goal)
@@ -55,7 +56,7 @@ size_t dtype_size(pp_msg_TensorDtype dtype) noexcept;
     static constexpr const char* kTopic = TOPIC;                                               \
     static constexpr const char* kProfile = PROFILE;                                           \
     static size_t size_bytes(const T& s) noexcept { return pp::msgs::size_bytes(s); }          \
-    static const char* check(const T& s) noexcept { return pp::msgs::check(s); }               \
+    static const char* check(const T& s, bool values) noexcept { return pp::msgs::check(s, values); } \
   };
 PP_MSGS_TRAITS(pp_msg_CameraFrame, pp::msgs::kCameraFrameTopic, "frames")
 PP_MSGS_TRAITS(pp_msg_PatchFeatures, pp::msgs::kPatchFeaturesTopic, "features")
