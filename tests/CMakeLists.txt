@@ -3,6 +3,10 @@
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
+if(PP_FASTDDS_INTEROP)
+  add_subdirectory(interop)
+endif()
+
 add_executable(pp_test_peer peer.cpp)
 target_link_libraries(pp_test_peer PRIVATE pp_tool_common)
 
@@ -17,8 +21,16 @@ target_compile_definitions(pp_tests PRIVATE
   PP_TEST_DEMO="$<TARGET_FILE:pp_loopback_demo>"
   PP_TEST_SOURCE_DIR="${PP_SOURCE_DIR}")
 add_dependencies(pp_tests pp_test_peer ppctl pp_loopback_demo)
+if(PP_HAVE_FASTDDS_INTEROP)
+  target_compile_definitions(pp_tests PRIVATE PP_TEST_FASTDDS_LISTEN="$<TARGET_FILE:pp_fastdds_listen>")
+  add_dependencies(pp_tests pp_fastdds_listen)
+endif()
 
 gtest_add_tests(TARGET pp_tests TEST_LIST pp_test_names)
+if(NOT PP_HAVE_FASTDDS_INTEROP)
+  list(FILTER pp_test_names EXCLUDE REGEX "^Interop\\.")
+  set_tests_properties(Interop.FastDdsSubscriberDecodesEveryTopicFromCyclone PROPERTIES DISABLED TRUE)
+endif()
 set_tests_properties(${pp_test_names} PROPERTIES TIMEOUT 120)
 # The zero-loss stream and the timing-sensitive event tests run alone, so a
 # parallel ctest does not starve them of the two cores.

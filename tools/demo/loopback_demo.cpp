@@ -112,6 +112,7 @@ struct TopicStats {
   pp::LatencyWindow latency{65536};
   std::map<std::string, uint64_t> last_seq;  // per key
   uint64_t lost = 0;
+  int64_t last_ns = 0;  // monotonic time of the last sample
   std::function<const pp::dds::EndpointCounters&()> counters;
 };
 
@@ -132,6 +133,7 @@ void subscribe(pp::dds::Participant& p, pp::dds::WaitSet& ws, std::vector<std::s
       const size_t bytes = pp::dds::TopicTraits<T>::size_bytes(sample);
       s->window.tick(now, bytes);
       s->total.tick(now, bytes);
+      s->last_ns = now;
       uint64_t& last = s->last_seq[key(sample)];
       if (last != 0 && sample.header.seq > last + 1) s->lost += sample.header.seq - last - 1;
       last = sample.header.seq;
@@ -187,19 +189,18 @@ int run_subscriber(const pp::dds::ParticipantOptions& opts, double duration_s, c
   g_guard = nullptr;
   publisher.wait_for(5000);
 
-  const double elapsed = static_cast<double>(pp::mono_ns() - start) / 1e9;
   std::printf("\n%-20s %8s %9s %10s %10s %10s %10s %7s %9s\n", "topic", "samples", "rate Hz", "KB/sample", "MB/s",
               "lat p50 us", "lat p99 us", "lost", "malformed");
   bool ok = publisher.exit_code() == 0;
   for (auto& s : stats) {
     auto lat = s->latency.summarize();
     const uint64_t n = s->total.total();
-    auto r = s->total.take(pp::mono_ns());
+    // Rates over first-to-last sample, so discovery time does not count.
+    auto r = s->total.take(s->last_ns);
     const auto& c = s->counters();
     const uint64_t malformed = c.invalid.load() + c.too_large.load();
     std::printf("%-20s %8llu %9.1f %10.1f %10.2f %10.1f %10.1f %7llu %9llu\n", s->topic.c_str(),
-                static_cast<unsigned long long>(n), static_cast<double>(n) / elapsed,
-                n ? r.bytes_per_s / (static_cast<double>(n) / elapsed) / 1024.0 : 0.0, r.bytes_per_s / 1e6,
+                static_cast<unsigned long long>(n), r.hz, n ? r.bytes_per_s / r.hz / 1024.0 : 0.0, r.bytes_per_s / 1e6,
                 static_cast<double>(lat.p50_ns) / 1e3, static_cast<double>(lat.p99_ns) / 1e3,
                 static_cast<unsigned long long>(s->lost), static_cast<unsigned long long>(malformed));
     if (n == 0 || malformed != 0) ok = false;

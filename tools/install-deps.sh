@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Installs the Debian 12 (bookworm) packages the build and the tests need.
+# Idempotent: when everything is installed it changes nothing and needs no
+# network; otherwise it runs `apt-get update` once, then installs.
+set -euo pipefail
+
+PACKAGES=(
+  # toolchain
+  build-essential cmake pkg-config ccache git
+  # DDS: Cyclone DDS (C API, idlc, ddsperf for the benchmark comparison)
+  cyclonedds-dev cyclonedds-tools
+  # Fast DDS and fastddsgen: the interoperability check of idl/ (tests/interop)
+  libfastrtps-dev fastddsgen
+  # config, logging, hashing
+  libprotobuf-dev protobuf-compiler libspdlog-dev libxxhash-dev
+  # tests
+  googletest libgtest-dev
+)
+
+missing=()
+for p in "${PACKAGES[@]}"; do
+  if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed"; then
+    missing+=("$p")
+  fi
+done
+if [ ${#missing[@]} -eq 0 ]; then
+  echo "install-deps: all ${#PACKAGES[@]} packages present"
+  exit 0
+fi
+SUDO=""
+if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+echo "install-deps: installing ${missing[*]}"
+$SUDO apt-get update
+DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y --no-install-recommends "${missing[@]}"
