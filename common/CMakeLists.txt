@@ -5,3 +5,5 @@ add_subdirectory(log)      # pp::log     spdlog set-up, rate-limited summaries
 add_subdirectory(dds)      # pp::dds     RAII layer over the Cyclone DDS C API
 add_subdirectory(msgs)     # pp::msgs    topic registry, message helpers and checks
 add_subdirectory(config)   # pp::config  protobuf text configs, validation, overrides
+add_subdirectory(engine)   # pp::engine  tensors, safetensors, config.json, resampling, backend seam (CPU)
+add_subdirectory(models)   # pp::models  model definitions (DINOv2 family)

@@ -13,6 +13,8 @@ PACKAGES=(
   libfastrtps-dev fastddsgen
   # config, logging, hashing
   libprotobuf-dev protobuf-compiler libspdlog-dev libxxhash-dev
+  # inference engine: GEMM, JSON headers of safetensors and config.json
+  libeigen3-dev nlohmann-json3-dev
   # tests
   googletest libgtest-dev
 )

@@ -1,0 +1,90 @@
+#pragma once
+/// @file
+/// The backend seam: every numerical operator the models use. Model code
+/// (one definition per model) calls only these; the CPU backend implements
+/// them with Eigen and OpenMP, a CUDA backend implements the same interface.
+///
+/// Conventions: float32, row-major, activations as [rows, features]
+/// matrices; `ld*` arguments are row strides in elements (so views into a
+/// fused QKV buffer need no copy). Pointers refer to backend memory (host
+/// memory for the CPU backend). Operators never allocate: scratch space is
+/// reserved by reserve() at load time, for the worst case.
+/// Thread-safety: one caller at a time per backend object.
+
+#include <cstdint>
+#include <memory>
+
+namespace pp::engine {
+
+enum class Activation { kNone, kGeluExact, kGeluTanh, kRelu, kSilu, kMish };
+
+/// Which keys a query may attend to. Tokens are grouped in frames of
+/// `frame_tokens` consecutive tokens (block-causal).
+struct AttentionMask {
+  enum class Kind {
+    kNone,          ///< full attention
+    kBlockCausal,   ///< key j visible to query i iff frame(j) <= frame(i)
+    kTokenCausal,   ///< key j visible iff j <= i
+    kExplicit,      ///< allowed[i * keys + j] != 0
+  };
+  Kind kind = Kind::kNone;
+  int64_t frame_tokens = 1;
+  const uint8_t* allowed = nullptr;
+
+  bool visible(int64_t i, int64_t j, int64_t keys) const noexcept {
+    switch (kind) {
+      case Kind::kNone: return true;
+      case Kind::kBlockCausal: return j / frame_tokens <= i / frame_tokens;
+      case Kind::kTokenCausal: return j <= i;
+      case Kind::kExplicit: return allowed[i * keys + j] != 0;
+    }
+    return true;
+  }
+};
+
+class Backend {
+ public:
+  virtual ~Backend() = default;
+  virtual const char* name() const noexcept = 0;
+  virtual int threads() const noexcept = 0;
+
+  /// Reserves scratch for attention over up to `max_tokens` keys with
+  /// `max_heads` x `max_batch` (batch, head) pairs. Call at load.
+  virtual void reserve_attention(int64_t max_batch, int64_t max_heads, int64_t max_tokens) = 0;
+
+  /// y[M,N] = act(x[M,K] W[N,K]^T + b[N]) (+ y when `accumulate`). `b` may be null.
+  virtual void linear(const float* x, int64_t M, int64_t K, int64_t ldx, const float* W, const float* b, int64_t N,
+                      float* y, int64_t ldy, Activation act = Activation::kNone) = 0;
+
+  /// y[M,D] = layernorm(x[M,D]) * gamma + beta over each row.
+  virtual void layernorm(const float* x, int64_t M, int64_t D, int64_t ldx, const float* gamma, const float* beta,
+                         float eps, float* y, int64_t ldy) = 0;
+
+  /// x[i] = act(x[i]) for n values.
+  virtual void activate(float* x, int64_t n, Activation act) = 0;
+
+  /// y[M,H] = silu(x[M, 0:H]) * x[M, H:2H] (SwiGLU gate on a fused projection).
+  virtual void swiglu(const float* x, int64_t M, int64_t H, int64_t ldx, float* y, int64_t ldy) = 0;
+
+  /// x[M,D] += scale[D] * y[M,D] (LayerScale + residual; scale may be null = 1).
+  virtual void add_scaled(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy,
+                          const float* scale) = 0;
+
+  /// Multi-head scaled dot-product attention for B sequences: q [B*Tq, H*hd],
+  /// k and v [B*Tk, H*hd] (row strides ldq/ldk/ldv), out [B*Tq, H*hd] (ldo).
+  /// softmax(q k^T * scale + mask) v, head by head.
+  virtual void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v, int64_t ldv,
+                         int64_t B, int64_t Tq, int64_t Tk, int64_t heads, int64_t head_dim, float scale,
+                         const AttentionMask& mask, float* out, int64_t ldo) = 0;
+
+  /// Non-overlapping patch convolution (Conv2d with kernel = stride = p):
+  /// pixels [B, C, H, W] -> out [B * (H/p) * (W/p), D] (row-major patches),
+  /// weight [D, C*p*p], bias [D]. Uses `scratch` of B*(H/p)*(W/p)*C*p*p floats.
+  virtual void patch_embed(const float* pixels, int64_t B, int64_t C, int64_t H, int64_t W, int64_t p,
+                           const float* weight, const float* bias, int64_t D, float* scratch, float* out) = 0;
+};
+
+/// The CPU backend (Eigen GEMM, OpenMP). `threads` <= 0: one per core.
+std::unique_ptr<Backend> make_cpu_backend(int threads = 0);
+
+}  // namespace pp::engine

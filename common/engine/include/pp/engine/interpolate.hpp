@@ -1,0 +1,38 @@
+#pragma once
+/// @file
+/// Bicubic resampling with PyTorch's semantics
+/// (torch.nn.functional.interpolate(mode="bicubic", align_corners=False)):
+///
+/// - without antialias: Keys cubic with A = -0.75 on the 4 nearest source
+///   samples, source coordinate (dst + 0.5) * scale - 0.5, taps clamped to the
+///   border;
+/// - with antialias (PyTorch's separable AA path, as PIL): the cubic kernel
+///   with A = -0.5 stretched by the scale when downsampling, weights
+///   normalised over the taps inside the image.
+///
+/// `scale` maps output to input coordinates: in/out when resizing to a size;
+/// 1/scale_factor when PyTorch is given a scale_factor (it keeps the factor
+/// for the coordinate mapping, and the output size is floor(in * factor)).
+
+#include <cstdint>
+
+namespace pp::engine {
+
+struct ResampleSpec {
+  int64_t out_h = 0, out_w = 0;
+  /// Output-to-input scale per axis; <= 0: in / out (resize to a size).
+  double scale_h = 0.0, scale_w = 0.0;
+  bool antialias = false;
+};
+
+/// The spec PyTorch uses for interpolate(size=(out_h, out_w)).
+ResampleSpec resample_to_size(int64_t out_h, int64_t out_w, bool antialias);
+/// The spec PyTorch uses for interpolate(scale_factor=(fh, fw)).
+ResampleSpec resample_by_factor(int64_t in_h, int64_t in_w, double factor_h, double factor_w, bool antialias);
+
+/// Resamples C planes of [in_h, in_w] (src, contiguous) to [out_h, out_w]
+/// (dst, contiguous). Allocates a row buffer for the AA path; meant for load
+/// time and preprocessing set-up, not per-frame loops.
+void bicubic_resample(const float* src, int64_t C, int64_t in_h, int64_t in_w, const ResampleSpec& spec, float* dst);
+
+}  // namespace pp::engine

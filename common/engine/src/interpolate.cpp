@@ -1,0 +1,189 @@
+#include "pp/engine/interpolate.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <vector>
+
+#include "pp/util/error.hpp"
+
+namespace pp::engine {
+
+namespace {
+
+// Keys cubic convolution, |x| <= 1 and 1 < |x| < 2.
+inline float cubic1(float x, float A) { return ((A + 2) * x - (A + 3)) * x * x + 1; }
+inline float cubic2(float x, float A) { return ((A * x - 5 * A) * x + 8 * A) * x - 4 * A; }
+
+// PyTorch's area_pixel_compute_scale for align_corners = false.
+float axis_scale(int64_t in, int64_t out, double spec_scale) {
+  if (spec_scale > 0) return static_cast<float>(spec_scale);
+  return static_cast<float>(in) / static_cast<float>(out);
+}
+
+void resample_plain(const float* src, int64_t C, int64_t ih, int64_t iw, int64_t oh, int64_t ow, float sh, float sw,
+                    float* dst) {
+  constexpr float A = -0.75f;
+  if (ih == oh && iw == ow) {
+    std::memcpy(dst, src, static_cast<size_t>(C * ih * iw) * sizeof(float));
+    return;
+  }
+  // Per output column: first tap and 4 coefficients (shared by all rows and planes).
+  std::vector<int64_t> x0(static_cast<size_t>(ow));
+  std::vector<float> cx(static_cast<size_t>(ow) * 4);
+  for (int64_t x = 0; x < ow; ++x) {
+    const float real = sw * (static_cast<float>(x) + 0.5f) - 0.5f;
+    const float fl = std::floor(real);
+    const float t = real - fl;
+    x0[static_cast<size_t>(x)] = static_cast<int64_t>(fl);
+    float* c = &cx[static_cast<size_t>(x) * 4];
+    c[0] = cubic2(t + 1, A);
+    c[1] = cubic1(t, A);
+    c[2] = cubic1(1 - t, A);
+    c[3] = cubic2(2 - t, A);
+  }
+  auto clampi = [](int64_t v, int64_t hi) { return std::min(std::max<int64_t>(v, 0), hi - 1); };
+  for (int64_t c = 0; c < C; ++c) {
+    const float* plane = src + c * ih * iw;
+    float* out = dst + c * oh * ow;
+    for (int64_t y = 0; y < oh; ++y) {
+      const float real = sh * (static_cast<float>(y) + 0.5f) - 0.5f;
+      const float fl = std::floor(real);
+      const float t = real - fl;
+      const int64_t y0 = static_cast<int64_t>(fl);
+      const float cy[4] = {cubic2(t + 1, A), cubic1(t, A), cubic1(1 - t, A), cubic2(2 - t, A)};
+      const float* rows[4];
+      for (int k = 0; k < 4; ++k) rows[k] = plane + clampi(y0 - 1 + k, ih) * iw;
+      for (int64_t x = 0; x < ow; ++x) {
+        const float* cxx = &cx[static_cast<size_t>(x) * 4];
+        const int64_t xs[4] = {clampi(x0[static_cast<size_t>(x)] - 1, iw), clampi(x0[static_cast<size_t>(x)], iw),
+                               clampi(x0[static_cast<size_t>(x)] + 1, iw), clampi(x0[static_cast<size_t>(x)] + 2, iw)};
+        float col[4];
+        for (int k = 0; k < 4; ++k) {
+          const float* r = rows[k];
+          col[k] = r[xs[0]] * cxx[0] + r[xs[1]] * cxx[1] + r[xs[2]] * cxx[2] + r[xs[3]] * cxx[3];
+        }
+        out[y * ow + x] = col[0] * cy[0] + col[1] * cy[1] + col[2] * cy[2] + col[3] * cy[3];
+      }
+    }
+  }
+}
+
+// Antialiased weights along one axis (PyTorch's _compute_weights_aa with the
+// bicubic AA filter, A = -0.5, interp_size 4).
+struct AxisWeights {
+  std::vector<int64_t> start, count;
+  std::vector<float> w;  // out x max_taps
+  int64_t max_taps = 0;
+};
+
+AxisWeights aa_weights(int64_t in, int64_t out, float scale) {
+  constexpr float A = -0.5f;
+  auto filter = [](float x) {
+    x = std::fabs(x);
+    if (x < 1.0f) return cubic1(x, A);
+    if (x < 2.0f) return cubic2(x, A);
+    return 0.0f;
+  };
+  const float support = scale >= 1.0f ? 2.0f * scale : 2.0f;
+  const float invscale = scale >= 1.0f ? 1.0f / scale : 1.0f;
+  AxisWeights aw;
+  aw.max_taps = static_cast<int64_t>(std::ceil(support)) * 2 + 1;
+  aw.start.resize(static_cast<size_t>(out));
+  aw.count.resize(static_cast<size_t>(out));
+  aw.w.assign(static_cast<size_t>(out * aw.max_taps), 0.0f);
+  for (int64_t i = 0; i < out; ++i) {
+    const float center = scale * (static_cast<float>(i) + 0.5f);
+    const int64_t xmin = std::max(static_cast<int64_t>(center - support + 0.5f), int64_t{0});
+    const int64_t xsize = std::min(static_cast<int64_t>(center + support + 0.5f), in) - xmin;
+    float* w = &aw.w[static_cast<size_t>(i * aw.max_taps)];
+    float total = 0.0f;
+    for (int64_t j = 0; j < xsize; ++j) {
+      w[j] = filter((static_cast<float>(j + xmin) - center + 0.5f) * invscale);
+      total += w[j];
+    }
+    if (total != 0.0f) {
+      for (int64_t j = 0; j < xsize; ++j) w[j] /= total;
+    }
+    aw.start[static_cast<size_t>(i)] = xmin;
+    aw.count[static_cast<size_t>(i)] = xsize;
+  }
+  return aw;
+}
+
+void resample_aa(const float* src, int64_t C, int64_t ih, int64_t iw, int64_t oh, int64_t ow, float sh, float sw,
+                 float* dst) {
+  // Horizontal pass first (as PyTorch), into [C, ih, ow]; then vertical.
+  std::vector<float> tmp;
+  const float* h_out = src;
+  if (ow != iw) {
+    const AxisWeights aw = aa_weights(iw, ow, sw);
+    tmp.resize(static_cast<size_t>(C * ih * ow));
+    for (int64_t r = 0; r < C * ih; ++r) {
+      const float* in = src + r * iw;
+      float* out = tmp.data() + r * ow;
+      for (int64_t x = 0; x < ow; ++x) {
+        const float* w = &aw.w[static_cast<size_t>(x * aw.max_taps)];
+        const float* p = in + aw.start[static_cast<size_t>(x)];
+        float acc = 0.0f;
+        for (int64_t j = 0; j < aw.count[static_cast<size_t>(x)]; ++j) acc += p[j] * w[j];
+        out[x] = acc;
+      }
+    }
+    h_out = tmp.data();
+  }
+  if (oh == ih) {
+    std::memcpy(dst, h_out, static_cast<size_t>(C * oh * ow) * sizeof(float));
+    return;
+  }
+  const AxisWeights ah = aa_weights(ih, oh, sh);
+  for (int64_t c = 0; c < C; ++c) {
+    const float* plane = h_out + c * ih * ow;
+    float* out = dst + c * oh * ow;
+    for (int64_t y = 0; y < oh; ++y) {
+      const float* w = &ah.w[static_cast<size_t>(y * ah.max_taps)];
+      const int64_t y0 = ah.start[static_cast<size_t>(y)];
+      for (int64_t x = 0; x < ow; ++x) {
+        float acc = 0.0f;
+        for (int64_t j = 0; j < ah.count[static_cast<size_t>(y)]; ++j) acc += plane[(y0 + j) * ow + x] * w[j];
+        out[y * ow + x] = acc;
+      }
+    }
+  }
+}
+
+}  // namespace
+
+ResampleSpec resample_to_size(int64_t out_h, int64_t out_w, bool antialias) {
+  return ResampleSpec{out_h, out_w, 0.0, 0.0, antialias};
+}
+
+ResampleSpec resample_by_factor(int64_t in_h, int64_t in_w, double factor_h, double factor_w, bool antialias) {
+  if (factor_h <= 0 || factor_w <= 0) throw Error("bicubic resample: scale factors must be > 0");
+  ResampleSpec s;
+  s.out_h = static_cast<int64_t>(std::floor(static_cast<double>(in_h) * factor_h));
+  s.out_w = static_cast<int64_t>(std::floor(static_cast<double>(in_w) * factor_w));
+  // PyTorch keeps the given factor for the coordinate mapping: 1 / factor,
+  // computed in double, used as float.
+  s.scale_h = 1.0 / factor_h;
+  s.scale_w = 1.0 / factor_w;
+  s.antialias = antialias;
+  return s;
+}
+
+void bicubic_resample(const float* src, int64_t C, int64_t in_h, int64_t in_w, const ResampleSpec& spec, float* dst) {
+  if (spec.out_h <= 0 || spec.out_w <= 0 || in_h <= 0 || in_w <= 0 || C <= 0) {
+    throw Error("bicubic resample: expected positive sizes, got C=" + std::to_string(C) + " in " +
+                std::to_string(in_h) + "x" + std::to_string(in_w) + " out " + std::to_string(spec.out_h) + "x" +
+                std::to_string(spec.out_w));
+  }
+  const float sh = axis_scale(in_h, spec.out_h, spec.scale_h);
+  const float sw = axis_scale(in_w, spec.out_w, spec.scale_w);
+  if (spec.antialias) {
+    resample_aa(src, C, in_h, in_w, spec.out_h, spec.out_w, sh, sw, dst);
+  } else {
+    resample_plain(src, C, in_h, in_w, spec.out_h, spec.out_w, sh, sw, dst);
+  }
+}
+
+}  // namespace pp::engine

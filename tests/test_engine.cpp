@@ -1,0 +1,233 @@
+// Engine and DINOv2 parity against ../shared/golden (official DINOv2 code,
+// PyTorch 1.13, float32) and PyTorch's bicubic interpolate; bad weight files.
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <regex>
+
+#include "pp/engine/backend.hpp"
+#include "pp/engine/interpolate.hpp"
+#include "pp/engine/safetensors.hpp"
+#include "pp/models/dinov2.hpp"
+#include "support.hpp"
+
+namespace {
+
+namespace fs = std::filesystem;
+using pp::engine::SafeTensorsFile;
+using pp::engine::Tensor;
+
+std::string golden_dir() {
+  const char* env = std::getenv("PP_SHARED_DIR");
+  std::string base = env && env[0] ? env : pp::test::source_dir() + "/../shared";
+  return base + "/golden";
+}
+
+double max_abs_diff(const float* a, const float* b, int64_t n) {
+  double m = 0.0;
+  for (int64_t i = 0; i < n; ++i) m = std::max(m, static_cast<double>(std::fabs(a[i] - b[i])));
+  return m;
+}
+
+void run_golden_case(const std::string& name) {
+  const std::string dir = golden_dir() + "/" + name;
+  ASSERT_TRUE(fs::exists(dir + "/io.safetensors")) << "golden case missing: " << dir;
+  SafeTensorsFile io(dir + "/io.safetensors");
+  Tensor pixels = io.read("pixel_values");
+  const auto& meta = io.metadata();
+  pp::models::Dinov2Options opt;
+  ASSERT_TRUE(meta.count("pos_embed_interpolation"));
+  const std::string interp = meta.at("pos_embed_interpolation");
+  if (interp == "size") {
+    opt.interpolation = pp::models::PosEmbedInterpolation::kSize;
+  } else {
+    ASSERT_EQ(interp, "offset0.1_scale_factor");
+    opt.interpolation = pp::models::PosEmbedInterpolation::kOffset;
+  }
+  opt.antialias = meta.at("antialias") == "True" ? 1 : 0;
+  opt.max_batch = pixels.dim(0);
+  opt.image_h = pixels.dim(2);
+  opt.image_w = pixels.dim(3);
+  auto backend = pp::engine::make_cpu_backend(2);
+  pp::models::Dinov2 model(dir, opt, *backend);
+  auto out = model.forward(pixels.data(), pixels.dim(0), pixels.dim(2), pixels.dim(3));
+
+  Tensor patches = io.read("patch_tokens");
+  Tensor cls = io.read("cls_token");
+  ASSERT_EQ(patches.size(), out.batch * out.patches * out.dim);
+  EXPECT_LT(max_abs_diff(out.patch_tokens, patches.data(), patches.size()), 1e-4) << name << " patch tokens";
+  EXPECT_LT(max_abs_diff(out.cls, cls.data(), cls.size()), 1e-4) << name << " cls";
+  if (io.has("register_tokens")) {
+    Tensor reg = io.read("register_tokens");
+    ASSERT_NE(out.register_tokens, nullptr);
+    EXPECT_LT(max_abs_diff(out.register_tokens, reg.data(), reg.size()), 1e-4) << name << " registers";
+  }
+  Tensor pre = io.read("prenorm_tokens");
+  EXPECT_LT(max_abs_diff(out.prenorm, pre.data(), pre.size()), 1e-4) << name << " prenorm";
+  // Average pooling is the mean of the (normed) patch tokens.
+  for (int64_t d = 0; d < 3; ++d) {
+    double s = 0;
+    for (int64_t t = 0; t < out.patches; ++t) s += patches.data()[t * out.dim + d];
+    EXPECT_NEAR(out.pooled[d], s / static_cast<double>(out.patches), 1e-4);
+  }
+}
+
+TEST(Dinov2Golden, HubInterpolation) { run_golden_case("dinov2_tiny_hubinterp"); }
+TEST(Dinov2Golden, SizeInterpolation) { run_golden_case("dinov2_tiny_sizeinterp"); }
+TEST(Dinov2Golden, RegistersAntialias) { run_golden_case("dinov2_tiny_reg4"); }
+TEST(Dinov2Golden, SwiGluBatchOfTwo) { run_golden_case("dinov2_tiny_swiglu"); }
+
+TEST(Interpolate, MatchesPyTorchBicubicOnEveryGoldenCase) {
+  SafeTensorsFile f(golden_dir() + "/interp/bicubic.safetensors");
+  Tensor src = f.read("src");
+  const int64_t C = src.dim(1), ih = src.dim(2), iw = src.dim(3);
+  int cases = 0;
+  static const std::regex size_re(R"(\{'size': \((\d+), (\d+)\), 'antialias': (True|False)\})");
+  static const std::regex factor_re(R"(\{'scale_factor': \(([0-9.eE+-]+), ([0-9.eE+-]+)\), 'antialias': (True|False)\})");
+  for (const auto& [name, kwargs] : f.metadata()) {
+    std::smatch m;
+    pp::engine::ResampleSpec spec;
+    if (std::regex_match(kwargs, m, size_re)) {
+      spec = pp::engine::resample_to_size(std::stoll(m[1]), std::stoll(m[2]), m[3] == "True");
+    } else if (std::regex_match(kwargs, m, factor_re)) {
+      spec = pp::engine::resample_by_factor(ih, iw, std::stod(m[1]), std::stod(m[2]), m[3] == "True");
+    } else {
+      FAIL() << "unparsed interpolation kwargs for " << name << ": " << kwargs;
+    }
+    Tensor expected = f.read(name);
+    ASSERT_EQ(spec.out_h, expected.dim(2)) << name;
+    ASSERT_EQ(spec.out_w, expected.dim(3)) << name;
+    Tensor got({1, C, spec.out_h, spec.out_w});
+    pp::engine::bicubic_resample(src.data(), C, ih, iw, spec, got.data());
+    EXPECT_LT(max_abs_diff(got.data(), expected.data(), got.size()), 1e-5) << name << " " << kwargs;
+    ++cases;
+  }
+  EXPECT_GE(cases, 8);
+}
+
+// ------------------------------------------------------------ bad input
+
+std::string error_of(const std::function<void()>& fn) {
+  try {
+    fn();
+  } catch (const pp::Error& e) {
+    return e.what();
+  }
+  return "(no error)";
+}
+
+std::string write_bytes(const std::string& dir, const std::string& name, const std::string& bytes) {
+  std::string path = dir + "/" + name;
+  std::ofstream(path, std::ios::binary) << bytes;
+  return path;
+}
+
+std::string header(const std::string& json, const std::string& data) {
+  uint64_t n = json.size();
+  return std::string(reinterpret_cast<const char*>(&n), 8) + json + data;
+}
+
+TEST(SafeTensors, BadFilesGiveClearErrors) {
+  auto dir = pp::test::temp_dir();
+  EXPECT_NE(error_of([&] { SafeTensorsFile f(dir + "/none.safetensors"); }).find("cannot open"), std::string::npos);
+  auto p = write_bytes(dir, "short.safetensors", "abc");
+  EXPECT_NE(error_of([&] { SafeTensorsFile f(p); }).find("truncated"), std::string::npos);
+  p = write_bytes(dir, "len.safetensors", header("{}", "").substr(0, 8) + "{");
+  EXPECT_NE(error_of([&] { SafeTensorsFile f(p); }).find("header length 2 exceeds the file"), std::string::npos);
+  p = write_bytes(dir, "json.safetensors", header("{nope", ""));
+  EXPECT_NE(error_of([&] { SafeTensorsFile f(p); }).find("not valid JSON"), std::string::npos);
+  p = write_bytes(dir, "off.safetensors", header(R"({"w":{"dtype":"F32","shape":[2,2],"data_offsets":[0,16]}})",
+                                                  std::string(8, '\0')));
+  std::string e = error_of([&] { SafeTensorsFile f(p); });
+  EXPECT_NE(e.find("tensor 'w'"), std::string::npos) << e;
+  EXPECT_NE(e.find("outside the data section of 8 bytes"), std::string::npos) << e;
+  p = write_bytes(dir, "size.safetensors", header(R"({"w":{"dtype":"F32","shape":[3],"data_offsets":[0,8]}})",
+                                                   std::string(8, '\0')));
+  e = error_of([&] { SafeTensorsFile f(p); });
+  EXPECT_NE(e.find("8 bytes stored, expected 12 for shape [3] of F32"), std::string::npos) << e;
+  p = write_bytes(dir, "dtype.safetensors", header(R"({"w":{"dtype":"F8","shape":[1],"data_offsets":[0,1]}})",
+                                                    std::string(1, '\0')));
+  EXPECT_NE(error_of([&] { SafeTensorsFile f(p); }).find("unknown dtype \"F8\""), std::string::npos);
+  // F16 and BF16 are converted to float32.
+  const uint16_t f16[2] = {0x3c00, 0xc000};  // 1, -2
+  const uint16_t bf16[2] = {0x3f80, 0x4040};  // 1, 3
+  p = write_bytes(dir, "half.safetensors",
+                  header(R"({"a":{"dtype":"F16","shape":[2],"data_offsets":[0,4]},"b":{"dtype":"BF16","shape":[2],"data_offsets":[4,8]}})",
+                         std::string(reinterpret_cast<const char*>(f16), 4) + std::string(reinterpret_cast<const char*>(bf16), 4)));
+  SafeTensorsFile half(p);
+  Tensor a = half.read("a"), b = half.read("b");
+  EXPECT_EQ(a.data()[0], 1.0f);
+  EXPECT_EQ(a.data()[1], -2.0f);
+  EXPECT_EQ(b.data()[1], 3.0f);
+  e = error_of([&] { half.read("a", {3}); });
+  EXPECT_NE(e.find("expected shape [3], got [2]"), std::string::npos) << e;
+  fs::remove_all(dir);
+}
+
+TEST(Dinov2Load, MissingKeysWrongShapesAndConfigErrors) {
+  auto dir = pp::test::temp_dir();
+  const std::string src = golden_dir() + "/dinov2_tiny_sizeinterp";
+  auto backend = pp::engine::make_cpu_backend(1);
+  // A model folder whose weights lack a layer: the error lists the missing keys.
+  {
+    SafeTensorsFile full(src + "/model.safetensors");
+    std::vector<Tensor> keep;
+    std::vector<std::pair<std::string, const Tensor*>> some;
+    for (const auto& n : full.names()) {
+      if (n.find("encoder.layer.1.mlp") != std::string::npos) continue;
+      keep.push_back(full.read(n));
+    }
+    size_t i = 0;
+    for (const auto& n : full.names()) {
+      if (n.find("encoder.layer.1.mlp") != std::string::npos) continue;
+      some.emplace_back(n, &keep[i++]);
+    }
+    fs::create_directories(dir + "/m");
+    fs::copy_file(src + "/config.json", dir + "/m/config.json");
+    pp::engine::write_safetensors(dir + "/m/model.safetensors", some);
+    std::string e = error_of([&] { pp::models::Dinov2 m(dir + "/m", {}, *backend); });
+    EXPECT_NE(e.find("4 of"), std::string::npos) << e;
+    EXPECT_NE(e.find("encoder.layer.1.mlp.fc1.weight"), std::string::npos) << e;
+  }
+  // Unsupported model_type.
+  fs::create_directories(dir + "/t");
+  std::ofstream(dir + "/t/config.json") << R"({"model_type": "vit", "hidden_size": 8})";
+  std::string e = error_of([&] { pp::models::Dinov2 m(dir + "/t", {}, *backend); });
+  EXPECT_NE(e.find("key 'model_type': expected \"dinov2\" or \"dinov2_with_registers\", got \"vit\""), std::string::npos)
+      << e;
+  // Missing folder contents.
+  fs::create_directories(dir + "/empty");
+  e = error_of([&] { pp::models::Dinov2 m(dir + "/empty", {}, *backend); });
+  EXPECT_NE(e.find("config.json: cannot open"), std::string::npos) << e;
+  // Wrong input shapes at run time.
+  pp::models::Dinov2Options opt;
+  pp::models::Dinov2 ok(src, opt, *backend);
+  std::vector<float> px(3 * 224 * 224);
+  EXPECT_NE(error_of([&] { ok.forward(px.data(), 1, 225, 224); }).find("not a positive multiple of the patch size 14"),
+            std::string::npos);
+  EXPECT_NE(error_of([&] { ok.forward(px.data(), 2, 224, 224); }).find("batch 2 outside 1..1"), std::string::npos);
+  fs::remove_all(dir);
+}
+
+TEST(Backend, BlockCausalMaskLetsTokensSeeTheirFrameAndEarlierOnes) {
+  auto backend = pp::engine::make_cpu_backend(1);
+  const int64_t T = 6, hd = 2;  // 3 frames of 2 tokens
+  backend->reserve_attention(1, 1, T);
+  std::vector<float> q(T * hd, 0.0f), k(T * hd, 0.0f), v(T * hd), out(T * hd);
+  for (int64_t t = 0; t < T; ++t) v[t * hd] = static_cast<float>(t);  // value = token index
+  pp::engine::AttentionMask mask;
+  mask.kind = pp::engine::AttentionMask::Kind::kBlockCausal;
+  mask.frame_tokens = 2;
+  backend->attention(q.data(), hd, k.data(), hd, v.data(), hd, 1, T, T, 1, hd, 1.0f, mask, out.data(), hd);
+  // Equal scores: the output is the mean of the visible values.
+  EXPECT_FLOAT_EQ(out[0 * hd], 0.5f);  // frame 0 sees tokens 0,1
+  EXPECT_FLOAT_EQ(out[1 * hd], 0.5f);
+  EXPECT_FLOAT_EQ(out[2 * hd], 1.5f);  // frame 1 sees 0..3
+  EXPECT_FLOAT_EQ(out[5 * hd], 2.5f);  // frame 2 sees all
+}
+
+}  // namespace
