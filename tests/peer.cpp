@@ -55,16 +55,18 @@ int publish_all(pp::dds::Participant& p, const pp::Args& args) {
   const int count = static_cast<int>(args.get_int("count", 5));
   const int64_t interval = args.get_int("interval-ms", 20) * pp::kNsPerMs;
   pp::msgs::Synthetic synth("peer", "k0");
+  // The first failure ends the run with its own exit code.
   int rc = 0;
-  rc |= publish_n<pp_msg_CameraFrame>(p, synth, count, interval);
-  rc |= publish_n<pp_msg_PatchFeatures>(p, synth, count, interval);
-  rc |= publish_n<pp_msg_Goal>(p, synth, count, interval);
-  rc |= publish_n<pp_msg_RobotState>(p, synth, count, interval);
-  rc |= publish_n<pp_msg_ActionChunk>(p, synth, count, interval);
-  rc |= publish_n<pp_msg_EmergencyStop>(p, synth, count, interval);
-  rc |= publish_n<pp_msg_EncoderCommand>(p, synth, count, interval);
-  rc |= publish_n<pp_msg_EncoderStatus>(p, synth, count, interval);
-  rc |= publish_n<pp_msg_ServiceStatus>(p, synth, count, interval);
+  (rc = publish_n<pp_msg_CameraFrame>(p, synth, count, interval)) ||
+      (rc = publish_n<pp_msg_PatchFeatures>(p, synth, count, interval)) ||
+      (rc = publish_n<pp_msg_Goal>(p, synth, count, interval)) ||
+      (rc = publish_n<pp_msg_RobotState>(p, synth, count, interval)) ||
+      (rc = publish_n<pp_msg_ActionChunk>(p, synth, count, interval)) ||
+      (rc = publish_n<pp_msg_EmergencyStop>(p, synth, count, interval)) ||
+      (rc = publish_n<pp_msg_EncoderCommand>(p, synth, count, interval)) ||
+      (rc = publish_n<pp_msg_EncoderStatus>(p, synth, count, interval)) ||
+      (rc = publish_n<pp_msg_ServiceStatus>(p, synth, count, interval));
+  if (rc != 0) return rc;
   // Keep the writers' participant up so reliable data is acknowledged.
   usleep(static_cast<useconds_t>(args.get_double("linger-s", 1.0) * 1e6));
   return rc;

@@ -63,6 +63,7 @@ TEST(Config, DefaultsComeFromTheSchema) {
   EXPECT_EQ(c.identity().cell_id(), "cell0");
   EXPECT_EQ(c.dds().max_sample_bytes(), 16777216u);
   EXPECT_EQ(c.cameras(0).width(), 640u);
+  EXPECT_FALSE(c.has_dds()) << "validation must not create absent blocks";
   fs::remove_all(dir);
 }
 
@@ -154,6 +155,11 @@ TEST(Config, CommandLineOverrides) {
             std::string::npos);
   EXPECT_NE(error_of([&] { pp::config::load(path, {"cameras.fps=3"}, d); }).find("is repeated"), std::string::npos);
   EXPECT_NE(error_of([&] { pp::config::load(path, {"cameras[5].fps=3"}, d); }).find("out of range"),
+            std::string::npos);
+  EXPECT_NE(error_of([&] { pp::config::load(path, {"cameras[-1].fps=3"}, d); }).find("malformed index"),
+            std::string::npos);
+  EXPECT_NE(error_of([&] { pp::config::load(path, {"dds.domain_id=1 max_sample_bytes: 5"}, d); })
+                .find("field 'dds.domain_id': expected a value of type uint32"),
             std::string::npos);
   EXPECT_NE(error_of([&] { pp::config::load(path, {"rate_hz"}, d); }).find("expected field.path=value"),
             std::string::npos);

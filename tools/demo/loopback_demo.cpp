@@ -18,6 +18,7 @@
 #include <vector>
 
 #include "../common/dds_flags.hpp"
+#include "../common/shutdown.hpp"
 #include "pp/dds/waitset.hpp"
 #include "pp/log/log.hpp"
 #include "pp/msgs/synthetic.hpp"
@@ -29,8 +30,7 @@
 
 namespace {
 
-std::atomic<bool> g_stop{false};
-std::atomic<pp::dds::GuardCondition*> g_guard{nullptr};
+pp::tools::Shutdown g_shutdown;
 
 // ---------------------------------------------------------------- publisher
 
@@ -79,7 +79,7 @@ int run_publisher(const pp::dds::ParticipantOptions& opts, double duration_s) {
   for (size_t i = 0; i < streams.size(); ++i) {
     streams[i].next_ns = start + streams[i].period_ns * static_cast<int64_t>(i) / static_cast<int64_t>(streams.size());
   }
-  while (!g_stop) {
+  while (!g_shutdown.requested()) {
     // The publisher is the rate source: sleep until the next sample is due
     // (absolute deadlines, so the rates do not drift).
     int64_t due = end;
@@ -146,7 +146,7 @@ int run_subscriber(const pp::dds::ParticipantOptions& opts, double duration_s, c
   pp::dds::Participant p(opts);
   pp::dds::WaitSet ws(p);
   pp::dds::GuardCondition guard(p);
-  g_guard = &guard;
+  pp::tools::Shutdown::Attach attach(g_shutdown, guard);
   ws.on_guard(guard, [&] { guard.reset(); });
   std::vector<std::shared_ptr<void>> keep;
   std::vector<std::unique_ptr<TopicStats>> stats;
@@ -166,7 +166,7 @@ int run_subscriber(const pp::dds::ParticipantOptions& opts, double duration_s, c
   const int64_t start = pp::mono_ns();
   int64_t next_line = start + pp::kNsPerS;
   int64_t drain_until = -1;
-  while (!g_stop) {
+  while (!g_shutdown.requested()) {
     const int64_t now = pp::mono_ns();
     if (drain_until < 0 && !publisher.running()) drain_until = now + 300 * pp::kNsPerMs;
     if (drain_until >= 0 && now >= drain_until) break;
@@ -186,7 +186,6 @@ int run_subscriber(const pp::dds::ParticipantOptions& opts, double duration_s, c
     if (drain_until >= 0) wake = std::min(wake, drain_until);
     ws.dispatch(std::max<int64_t>(0, std::min(wake - now, 50 * pp::kNsPerMs)));
   }
-  g_guard = nullptr;
   publisher.wait_for(5000);
 
   std::printf("\n%-20s %8s %9s %10s %10s %10s %10s %7s %9s\n", "topic", "samples", "rate Hz", "KB/sample", "MB/s",
@@ -200,7 +199,7 @@ int run_subscriber(const pp::dds::ParticipantOptions& opts, double duration_s, c
     const auto& c = s->counters();
     const uint64_t malformed = c.invalid.load() + c.too_large.load();
     std::printf("%-20s %8llu %9.1f %10.1f %10.2f %10.1f %10.1f %7llu %9llu\n", s->topic.c_str(),
-                static_cast<unsigned long long>(n), r.hz, n ? r.bytes_per_s / r.hz / 1024.0 : 0.0, r.bytes_per_s / 1e6,
+                static_cast<unsigned long long>(n), r.hz, r.hz > 0 ? r.bytes_per_s / r.hz / 1024.0 : 0.0, r.bytes_per_s / 1e6,
                 static_cast<double>(lat.p50_ns) / 1e3, static_cast<double>(lat.p99_ns) / 1e3,
                 static_cast<unsigned long long>(s->lost), static_cast<unsigned long long>(malformed));
     if (n == 0 || malformed != 0) ok = false;
@@ -220,10 +219,7 @@ int main(int argc, char** argv) {
       return 0;
     }
     pp::log::init(args.get("role", "demo"));
-    pp::ShutdownSignal signals([](int) {
-      g_stop = true;
-      if (auto* g = g_guard.load()) g->trigger();
-    });
+    pp::ShutdownSignal signals([](int) { g_shutdown.request(); });
     const double duration = args.get_double("duration-s", 10.0);
     if (duration <= 0 || duration > 86400) throw pp::ConfigError("flag --duration-s: expected 0 < S <= 86400");
     auto opts = pp::tools::dds_options(args, "loopback-demo");

@@ -14,6 +14,7 @@
 #include <string>
 
 #include "../common/dds_flags.hpp"
+#include "../common/shutdown.hpp"
 #include "pp/dds/discovery.hpp"
 #include "pp/dds/endpoint.hpp"
 #include "pp/dds/waitset.hpp"
@@ -41,8 +42,7 @@ const char* kUsage =
     "  --window-s S      hz: window length (default 1)\n";
 
 // Set from the signal thread (SIGINT/SIGTERM) or when --count is reached.
-std::atomic<bool> g_stop{false};
-std::atomic<pp::dds::GuardCondition*> g_guard{nullptr};
+pp::tools::Shutdown g_shutdown;
 
 int cmd_list(pp::dds::Participant& participant, const pp::Args& args) {
   pp::dds::Discovery discovery(participant);
@@ -103,15 +103,14 @@ uint64_t receive(pp::dds::Participant& participant, const pp::msgs::TopicInfo& i
   pp::dds::QosSpec qos = pp::dds::profile(info.profile);
   pp::dds::UntypedReader reader(participant, info.descriptor, info.topic, qos);
   pp::dds::GuardCondition guard(participant);
-  g_guard = &guard;
-  if (g_stop) guard.trigger();
+  pp::tools::Shutdown::Attach attach(g_shutdown, guard);
   pp::dds::WaitSet ws(participant);
   uint64_t received = 0;
   ws.on_data(reader, [&] {
     for (;;) {
       const int n = reader.take();
       for (int i = 0; i < n; ++i) {
-        if (!reader.info(i).valid_data) continue;
+        if (!reader.info(i).valid_data || g_shutdown.requested()) continue;
         ++received;
         on_sample(reader.sample(i), info.size_bytes(reader.sample(i)));
       }
@@ -121,7 +120,7 @@ uint64_t receive(pp::dds::Participant& participant, const pp::msgs::TopicInfo& i
   ws.on_guard(guard, [] {});
   const int64_t start = pp::mono_ns();
   int64_t next_window = start + window_ns;
-  while (!g_stop) {
+  while (!g_shutdown.requested()) {
     int64_t now = pp::mono_ns();
     if (timeout_ns > 0 && now - start >= timeout_ns) break;
     if (now >= next_window) {
@@ -132,7 +131,6 @@ uint64_t receive(pp::dds::Participant& participant, const pp::msgs::TopicInfo& i
     if (timeout_ns > 0) wait = std::min(wait, start + timeout_ns - now);
     ws.dispatch(std::max<int64_t>(wait, 0));
   }
-  g_guard = nullptr;
   return received;
 }
 
@@ -148,7 +146,7 @@ int cmd_echo(pp::dds::Participant& participant, const pp::msgs::TopicInfo& info,
         std::printf("%s %s  [%zu B, age %.2f ms]%s%s\n", info.topic, info.summary(sample).c_str(), bytes, age_ms,
                     problem ? "  MALFORMED: " : "", problem ? problem : "");
         std::fflush(stdout);
-        if (count > 0 && ++seen >= count) g_stop = true;
+        if (count > 0 && ++seen >= count) g_shutdown.set();
       },
       [] { return true; });
   return n > 0 ? 0 : 1;
@@ -216,10 +214,7 @@ int main(int argc, char** argv) {
       return 2;
     }
     // Before any DDS thread exists, so that every thread inherits the mask.
-    pp::ShutdownSignal signals([](int) {
-      g_stop = true;
-      if (auto* g = g_guard.load()) g->trigger();
-    });
+    pp::ShutdownSignal signals([](int) { g_shutdown.request(); });
     pp::dds::Participant participant(pp::tools::dds_options(args, "ppctl"));
     if (cmd == "list") return cmd_list(participant, args);
     if (cmd == "echo") return cmd_echo(participant, *info, args);

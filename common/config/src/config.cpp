@@ -5,6 +5,7 @@
 #include <google/protobuf/text_format.h>
 
 #include <algorithm>
+#include <charconv>
 #include <filesystem>
 #include <fstream>
 #include <regex>
@@ -153,11 +154,15 @@ void validate_message(gp::Message& msg, const std::string& prefix, const std::st
     }
 
     if (f->cpp_type() == gp::FieldDescriptor::CPPTYPE_MESSAGE) {
-      if (!r->HasField(msg, f)) {
+      if (r->HasField(msg, f)) {
+        validate_message(*r->MutableMessage(&msg, f), name, base_dir, errors);
+      } else {
         if (has_rule && rule.required()) errors.push_back(name + ": expected a '" + f->name() + " { ... }' block, got none");
-        // Absent sub-messages are validated with their defaults.
+        // An absent block means its defaults: check those on a scratch copy,
+        // leaving the message as it was (has_x() stays false).
+        std::unique_ptr<gp::Message> defaults(r->GetMessage(msg, f).New());
+        validate_message(*defaults, name, base_dir, errors);
       }
-      validate_message(*r->MutableMessage(&msg, f), name, base_dir, errors);
       continue;
     }
     if (!has_rule) continue;
@@ -177,7 +182,8 @@ void validate_message(gp::Message& msg, const std::string& prefix, const std::st
         if (!fs::exists(p, ec)) {
           errors.push_back(name + ": expected an existing path, got \"" + v + "\" (resolved to " + p.string() + ")");
         } else {
-          r->SetString(&msg, f, fs::weakly_canonical(p, ec).string());
+          fs::path canonical = fs::weakly_canonical(p, ec);
+          r->SetString(&msg, f, ec ? p.string() : canonical.string());
         }
       }
     }
@@ -216,11 +222,11 @@ void apply_override(const std::string& assignment, gp::Message& msg) {
     int index = -1;
     auto br = part.find('[');
     if (br != std::string::npos) {
-      if (part.back() != ']') throw ConfigError(flag + ": malformed index in '" + part + "'");
-      try {
-        index = std::stoi(part.substr(br + 1, part.size() - br - 2));
-      } catch (...) {
-        throw ConfigError(flag + ": malformed index in '" + part + "'");
+      const std::string digits = part.substr(br + 1, part.size() - br - 2);
+      auto [end, ec] = std::from_chars(digits.data(), digits.data() + digits.size(), index);
+      if (part.back() != ']' || digits.empty() || ec != std::errc() || end != digits.data() + digits.size() ||
+          index < 0) {
+        throw ConfigError(flag + ": malformed index in '" + part + "': expected name[N] with N >= 0");
       }
       part = part.substr(0, br);
     }
@@ -236,6 +242,9 @@ void apply_override(const std::string& assignment, gp::Message& msg) {
     }
     const gp::Reflection* r = cur->GetReflection();
     const bool last = dot == std::string::npos;
+    if (f->is_repeated() && f->cpp_type() != gp::FieldDescriptor::CPPTYPE_MESSAGE) {
+      throw ConfigError(flag + ": field '" + walked + "' is a list of values; edit it in the config file");
+    }
     if (f->is_repeated() != (index >= 0)) {
       throw ConfigError(flag + ": field '" + walked + "' " +
                         (f->is_repeated() ? "is repeated; give an index, e.g. " + part + "[0]" : "is not repeated"));
@@ -259,9 +268,6 @@ void apply_override(const std::string& assignment, gp::Message& msg) {
     if (f->cpp_type() == gp::FieldDescriptor::CPPTYPE_MESSAGE) {
       throw ConfigError(flag + ": field '" + walked + "' is a message; set one of its fields");
     }
-    if (f->is_repeated()) {
-      throw ConfigError(flag + ": field '" + walked + "' is a list of values; edit it in the config file");
-    }
     // Parse the value with the text-format rules of the field (numbers, enum
     // names, booleans); strings are taken literally.
     std::string text = value;
@@ -274,20 +280,12 @@ void apply_override(const std::string& assignment, gp::Message& msg) {
       }
       text += '"';
     }
-    std::string snippet = f->name() + ": " + text;
+    // One value of this one field: anything else in the text is an error.
     std::unique_ptr<gp::Message> scratch(cur->New());
-    gp::TextFormat::Parser parser;
-    class Quiet : public gp::io::ErrorCollector {
-     public:
-      void AddError(int, int, const std::string& m) override { message = m; }
-      std::string message;
-    } quiet;
-    parser.RecordErrorsTo(&quiet);
-    if (!parser.ParseFromString(snippet, scratch.get())) {
+    if (!gp::TextFormat::ParseFieldValueFromString(text, f, scratch.get())) {
       std::string expected = f->enum_type() ? "one of the values of " + f->enum_type()->full_name()
                                             : std::string("a value of type ") + f->type_name();
-      throw ConfigError(flag + ": field '" + walked + "': expected " + expected + ", got '" + value + "' (" +
-                        quiet.message + ")");
+      throw ConfigError(flag + ": field '" + walked + "': expected " + expected + ", got '" + value + "'");
     }
     r->ClearField(cur, f);
     cur->MergeFrom(*scratch);

@@ -2,6 +2,7 @@
 
 #include <cstdio>
 #include <map>
+#include <vector>
 
 #include "pp/dds/waitset.hpp"
 #include "pp/util/time.hpp"
@@ -52,19 +53,24 @@ std::string qos_text(const dds_qos_t* qos, std::string* partitions) {
   return out;
 }
 
-// Reads (does not take) every sample of a built-in reader.
+// Reads (does not take) every sample of a built-in reader, however many.
 template <class S, class F>
 void read_all(dds_entity_t reader, F&& fn) {
-  constexpr int kBatch = 64;
-  void* samples[kBatch];
-  dds_sample_info_t infos[kBatch];
-  samples[0] = nullptr;
-  int n = dds_read(reader, samples, infos, kBatch, kBatch);
-  if (n <= 0) return;
-  for (int i = 0; i < n; ++i) {
-    if (infos[i].valid_data && infos[i].instance_state == DDS_IST_ALIVE) fn(*static_cast<const S*>(samples[i]));
+  for (size_t cap = 64;; cap *= 2) {
+    std::vector<void*> samples(cap, nullptr);
+    std::vector<dds_sample_info_t> infos(cap);
+    const int n = dds_read(reader, samples.data(), infos.data(), cap, static_cast<uint32_t>(cap));
+    if (n <= 0) return;
+    if (static_cast<size_t>(n) == cap) {  // maybe more: retry with room to spare
+      dds_return_loan(reader, samples.data(), n);
+      continue;
+    }
+    for (int i = 0; i < n; ++i) {
+      if (infos[i].valid_data && infos[i].instance_state == DDS_IST_ALIVE) fn(*static_cast<const S*>(samples[i]));
+    }
+    dds_return_loan(reader, samples.data(), n);
+    return;
   }
-  dds_return_loan(reader, samples, n);
 }
 
 }  // namespace
@@ -74,12 +80,12 @@ DiscoverySnapshot Discovery::collect(int64_t quiet_ns, int64_t max_ns) {
   int64_t last_new = start;
   {
     // Wake on every new discovery sample until it goes quiet.
-    dds_entity_t ws = dds_create_waitset(participant_.handle());
+    dds_entity_t ws = check(dds_create_waitset(participant_.handle()), "creating discovery waitset");
     std::vector<dds_entity_t> conds;
     for (dds_entity_t r : {participants_.handle(), publications_.handle(), subscriptions_.handle()}) {
-      dds_entity_t c = dds_create_readcondition(r, DDS_NOT_READ_SAMPLE_STATE);
+      dds_entity_t c = check(dds_create_readcondition(r, DDS_NOT_READ_SAMPLE_STATE), "creating discovery read condition");
       conds.push_back(c);
-      dds_waitset_attach(ws, c, 0);
+      check(dds_waitset_attach(ws, c, 0), "attaching discovery read condition");
     }
     for (;;) {
       int64_t now = mono_ns();
@@ -87,6 +93,7 @@ DiscoverySnapshot Discovery::collect(int64_t quiet_ns, int64_t max_ns) {
       if (now >= until) break;
       dds_attach_t xs[3];
       dds_return_t n = dds_waitset_wait(ws, xs, 3, until - now);
+      if (n < 0) break;
       if (n > 0) {
         last_new = mono_ns();
         // Mark as read so the read conditions stop triggering.

@@ -57,9 +57,13 @@ uint32_t UntypedWriter::matched_readers() const {
 bool UntypedWriter::wait_for_readers(uint32_t count, int64_t timeout_ns) const {
   const int64_t deadline = mono_ns() + timeout_ns;
   // A status condition on publication-matched wakes us on every change.
-  dds_entity_t ws = dds_create_waitset(DDS_CYCLONEDDS_HANDLE);
-  dds_set_status_mask(entity_.handle(), DDS_PUBLICATION_MATCHED_STATUS);
-  dds_waitset_attach(ws, entity_.handle(), 0);
+  // The writer's mask is restored afterwards, so handlers attached elsewhere
+  // keep their statuses.
+  uint32_t saved_mask = 0;
+  dds_get_status_mask(entity_.handle(), &saved_mask);
+  Entity ws(check(dds_create_waitset(DDS_CYCLONEDDS_HANDLE), "creating waitset for topic '" + topic_ + "'"));
+  dds_set_status_mask(entity_.handle(), saved_mask | DDS_PUBLICATION_MATCHED_STATUS);
+  check(dds_waitset_attach(ws.handle(), entity_.handle(), 0), "attaching writer of topic '" + topic_ + "'");
   bool ok = false;
   for (;;) {
     if (matched_readers() >= count) {
@@ -68,10 +72,10 @@ bool UntypedWriter::wait_for_readers(uint32_t count, int64_t timeout_ns) const {
     }
     int64_t left = deadline - mono_ns();
     if (left <= 0) break;
-    dds_waitset_wait(ws, nullptr, 0, left);
+    if (dds_waitset_wait(ws.handle(), nullptr, 0, left) < 0) break;
   }
-  dds_waitset_detach(ws, entity_.handle());
-  dds_delete(ws);
+  dds_waitset_detach(ws.handle(), entity_.handle());
+  dds_set_status_mask(entity_.handle(), saved_mask);
   return ok;
 }
 
