@@ -19,8 +19,9 @@ target_compile_definitions(pp_tests PRIVATE
   PP_TEST_PEER="$<TARGET_FILE:pp_test_peer>"
   PP_TEST_PPCTL="$<TARGET_FILE:ppctl>"
   PP_TEST_DEMO="$<TARGET_FILE:pp_loopback_demo>"
+  PP_TEST_PP_ENCODE="$<TARGET_FILE:pp_encode>"
   PP_TEST_SOURCE_DIR="${PP_SOURCE_DIR}")
-add_dependencies(pp_tests pp_test_peer ppctl pp_loopback_demo)
+add_dependencies(pp_tests pp_test_peer ppctl pp_loopback_demo pp_encode)
 if(PP_HAVE_FASTDDS_INTEROP)
   target_compile_definitions(pp_tests PRIVATE PP_TEST_FASTDDS_LISTEN="$<TARGET_FILE:pp_fastdds_listen>")
   add_dependencies(pp_tests pp_fastdds_listen)

@@ -231,3 +231,29 @@ TEST(Backend, BlockCausalMaskLetsTokensSeeTheirFrameAndEarlierOnes) {
 }
 
 }  // namespace
+
+namespace {
+// pp_encode end to end on a golden case: its output file matches the golden outputs.
+TEST(PpEncode, WritesTokensThatMatchTheGoldenCase) {
+  auto dir = pp::test::temp_dir();
+  const std::string g = golden_dir() + "/dinov2_tiny_reg4";
+  std::string out;
+  const std::string cmd = std::string(PP_TEST_PP_ENCODE) + " --model " + g + " --pos-embed-interp size --pixels " + g +
+                          "/io.safetensors --out " + dir + "/out.safetensors --threads 1";
+  ASSERT_EQ(pp::test::run_command(cmd, &out), 0) << out;
+  SafeTensorsFile res(dir + "/out.safetensors"), io(g + "/io.safetensors");
+  for (const char* name : {"patch_tokens", "cls_token", "register_tokens"}) {
+    Tensor a = res.read(name), b = io.read(name);
+    ASSERT_EQ(a.shape(), b.shape()) << name;
+    EXPECT_LT(max_abs_diff(a.data(), b.data(), a.size()), 1e-4) << name;
+  }
+  EXPECT_EQ(res.metadata().at("antialias"), "True");
+  out.clear();
+  EXPECT_EQ(pp::test::run_command(std::string(PP_TEST_PP_ENCODE) + " --model " + g + " --pos-embed-interp cubic --pixels " +
+                                      g + "/io.safetensors --out " + dir + "/x.safetensors",
+                                  &out),
+            2);
+  EXPECT_NE(out.find("expected size or offset, got 'cubic'"), std::string::npos) << out;
+  fs::remove_all(dir);
+}
+}  // namespace

@@ -12,3 +12,9 @@ target_link_libraries(pp_loopback_demo PRIVATE pp_tool_common)
 
 add_executable(pp_dds_bench bench/dds_bench.cpp)
 target_link_libraries(pp_dds_bench PRIVATE pp_tool_common)
+
+add_executable(pp_bench_encoder bench/encoder_bench.cpp)
+target_link_libraries(pp_bench_encoder PRIVATE pp::models pp::engine pp::util pp::warnings)
+
+add_executable(pp_encode encode/pp_encode.cpp)
+target_link_libraries(pp_encode PRIVATE pp::models pp::engine pp::util pp::warnings)

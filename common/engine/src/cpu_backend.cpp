@@ -4,6 +4,7 @@
 #include <omp.h>
 
 #include <Eigen/Core>
+#include <unsupported/Eigen/SpecialFunctions>
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -19,25 +20,22 @@ namespace {
 using RowMat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 using MapC = Eigen::Map<const RowMat, Eigen::Unaligned, Eigen::OuterStride<>>;
 using Map = Eigen::Map<RowMat, Eigen::Unaligned, Eigen::OuterStride<>>;
+using ArrMap = Eigen::Map<Eigen::ArrayXf>;
 
-inline float gelu_exact(float x) { return 0.5f * x * (1.0f + std::erf(x * 0.70710678118654752f)); }
-inline float gelu_tanh(float x) {
-  const float c = 0.79788456080286536f;  // sqrt(2/pi)
-  return 0.5f * x * (1.0f + std::tanh(c * (x + 0.044715f * x * x * x)));
-}
-inline float silu(float x) { return x / (1.0f + std::exp(-x)); }
-inline float mish(float x) { return x * std::tanh(std::log1p(std::exp(x))); }
-
-inline float apply(float x, Activation a) {
-  switch (a) {
-    case Activation::kNone: return x;
-    case Activation::kGeluExact: return gelu_exact(x);
-    case Activation::kGeluTanh: return gelu_tanh(x);
-    case Activation::kRelu: return x > 0 ? x : 0;
-    case Activation::kSilu: return silu(x);
-    case Activation::kMish: return mish(x);
+// In-place activation of n contiguous values with Eigen's vectorised erf,
+// tanh and exp (GELU's erf was 8 % of a ViT-S forward pass as scalar calls).
+void activate_span(float* p, int64_t n, Activation act) {
+  ArrMap a(p, n);
+  switch (act) {
+    case Activation::kNone: return;
+    case Activation::kGeluExact: a = 0.5f * a * (1.0f + (a * 0.70710678118654752f).erf()); return;
+    case Activation::kGeluTanh:
+      a = 0.5f * a * (1.0f + (0.79788456080286536f * (a + 0.044715f * a.cube())).tanh());
+      return;
+    case Activation::kRelu: a = a.max(0.0f); return;
+    case Activation::kSilu: a = a / (1.0f + (-a).exp()); return;
+    case Activation::kMish: a = a * (a.exp().log1p()).tanh(); return;
   }
-  return x;
 }
 
 class CpuBackend final : public Backend {
@@ -70,12 +68,8 @@ class CpuBackend final : public Backend {
 #pragma omp parallel for schedule(static)
     for (int64_t i = 0; i < M; ++i) {
       float* row = y + i * ldy;
-      if (b != nullptr) {
-        for (int64_t j = 0; j < N; ++j) row[j] += b[j];
-      }
-      if (act != Activation::kNone) {
-        for (int64_t j = 0; j < N; ++j) row[j] = apply(row[j], act);
-      }
+      if (b != nullptr) ArrMap(row, N) += Eigen::Map<const Eigen::ArrayXf>(b, N);
+      activate_span(row, N, act);
     }
   }
 
@@ -102,8 +96,9 @@ class CpuBackend final : public Backend {
   }
 
   void activate(float* x, int64_t n, Activation act) override {
+    const int64_t chunk = 4096;
 #pragma omp parallel for schedule(static)
-    for (int64_t i = 0; i < n; ++i) x[i] = apply(x[i], act);
+    for (int64_t i = 0; i < n; i += chunk) activate_span(x + i, std::min(chunk, n - i), act);
   }
 
   void swiglu(const float* x, int64_t M, int64_t H, int64_t ldx, float* y, int64_t ldy) override {
@@ -112,7 +107,8 @@ class CpuBackend final : public Backend {
       const float* a = x + i * ldx;
       const float* g = a + H;
       float* o = y + i * ldy;
-      for (int64_t j = 0; j < H; ++j) o[j] = silu(a[j]) * g[j];
+      Eigen::Map<const Eigen::ArrayXf> av(a, H), gv(g, H);
+      ArrMap(o, H) = av / (1.0f + (-av).exp()) * gv;
     }
   }
 
@@ -151,18 +147,14 @@ class CpuBackend final : public Backend {
       Sm.noalias() = (Q * Km.transpose()) * scale;
       for (int64_t i = 0; i < Tq; ++i) {
         float* row = S + i * Tk;
-        float mx = -std::numeric_limits<float>::infinity();
-        for (int64_t j = 0; j < Tk; ++j) {
-          if (!mask.visible(i, j, Tk)) row[j] = -std::numeric_limits<float>::infinity();
-          mx = std::max(mx, row[j]);
+        if (mask.kind != AttentionMask::Kind::kNone) {
+          for (int64_t j = 0; j < Tk; ++j) {
+            if (!mask.visible(i, j, Tk)) row[j] = -std::numeric_limits<float>::infinity();
+          }
         }
-        float sum = 0.0f;
-        for (int64_t j = 0; j < Tk; ++j) {
-          row[j] = std::exp(row[j] - mx);
-          sum += row[j];
-        }
-        const float inv = 1.0f / sum;
-        for (int64_t j = 0; j < Tk; ++j) row[j] *= inv;
+        ArrMap r(row, Tk);
+        r = (r - r.maxCoeff()).exp();
+        r *= 1.0f / r.sum();
       }
       Map O(out + b * Tq * ldo + h * hd, Tq, hd, Eigen::OuterStride<>(ldo));
       O.noalias() = Sm * V;

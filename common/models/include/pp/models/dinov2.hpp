@@ -99,3 +99,18 @@ class Dinov2 {
 };
 
 }  // namespace pp::models
+
+namespace pp::models {
+
+/// Writes a Hugging Face model folder (config.json + model.safetensors) with
+/// the exact key names and shapes of `config` and random weights (normal,
+/// std 0.02; layer norms at 1/0; LayerScale 1e-1), for demos, benchmarks and
+/// tests. config.json says so: "pp_random_weights": true.
+void write_random_dinov2(const std::string& dir, const Dinov2Config& config, uint64_t seed);
+
+/// dinov2-small (ViT-S/14, 37x37 position grid) and WebSSL ViT-L/14 at 224
+/// (SwiGLU, 16x16 grid) shapes.
+Dinov2Config dinov2_small_config();
+Dinov2Config webssl_large_config();
+
+}  // namespace pp::models
