@@ -7,3 +7,4 @@ add_subdirectory(msgs)     # pp::msgs    topic registry, message helpers and che
 add_subdirectory(config)   # pp::config  protobuf text configs, validation, overrides
 add_subdirectory(engine)   # pp::engine  tensors, safetensors, config.json, resampling, backend seam (CPU)
 add_subdirectory(models)   # pp::models  model definitions (DINOv2 family)
+add_subdirectory(vision)   # pp::vision  image preprocessing (resize, crop, normalise)

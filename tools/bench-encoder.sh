@@ -2,7 +2,9 @@
 # ViT encoder latency: our CPU backend (pp_bench_encoder, -march=native build)
 # next to PyTorch eager on the same machine, same shapes, same batch sizes
 # and thread counts, in one run. The PyTorch half needs Debian's
-# python3-torch (not installed by tools/install-deps.sh; CI does not run it).
+# python3-torch and, for its BLAS, libopenblas0-pthread (the reference BLAS
+# that python3-torch pulls in without recommends is ~40x slower); neither is
+# installed by tools/install-deps.sh and CI does not run this.
 #
 #   tools/bench-encoder.sh [ITERS]
 set -euo pipefail
@@ -12,11 +14,19 @@ if [ ! -x build-bench/tools/pp_bench_encoder ]; then
   cmake -S . -B build-bench -DCMAKE_BUILD_TYPE=Release -DPP_NATIVE=ON -DPP_BUILD_TESTS=OFF >/dev/null
 fi
 cmake --build build-bench -j"$(nproc)" --target pp_bench_encoder >/dev/null
-echo "== ours (pp_bench_encoder, Eigen GEMM + OpenMP, float32)"
-build-bench/tools/pp_bench_encoder --iters "$ITERS"
+# This workplace sets OPENBLAS_CORETYPE=Haswell / OPENBLAS_L2_SIZE for old
+# OpenBLAS builds; they force AVX2 kernels. Both sides run without them (the
+# parity tests pass either way with Debian 12's OpenBLAS 0.3.21); ours is also
+# shown with them, as the tests and CI run.
+echo "== ours (pp_bench_encoder: OpenBLAS sgemm (OpenMP build) + Eigen attention, float32), OPENBLAS_* unset"
+env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE build-bench/tools/pp_bench_encoder --iters "$ITERS"
+echo "== ours with the environment as set here (OPENBLAS_CORETYPE=${OPENBLAS_CORETYPE:-unset})"
+build-bench/tools/pp_bench_encoder --iters "$ITERS" --models vits
 if /usr/bin/python3 -c "import torch" 2>/dev/null; then
   echo "== PyTorch $(/usr/bin/python3 -c 'import torch; print(torch.__version__)') eager (same shapes, random weights)"
-  /usr/bin/python3 tools/torch_vit_baseline.py --iters "$ITERS"
+  # OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE may be set on this workplace to work around old
+  # OpenBLAS builds; they select slow kernels, so the baseline runs without them.
+  env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE /usr/bin/python3 tools/torch_vit_baseline.py --iters "$ITERS"
 else
   echo "== PyTorch baseline skipped: python3-torch is not installed (apt-get install python3-torch)"
 fi

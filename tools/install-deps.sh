@@ -14,7 +14,7 @@ PACKAGES=(
   # config, logging, hashing
   libprotobuf-dev protobuf-compiler libspdlog-dev libxxhash-dev
   # inference engine: GEMM, JSON headers of safetensors and config.json
-  libeigen3-dev nlohmann-json3-dev
+  libeigen3-dev libopenblas-openmp-dev nlohmann-json3-dev
   # tests
   googletest libgtest-dev
 )

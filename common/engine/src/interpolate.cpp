@@ -21,52 +21,30 @@ float axis_scale(int64_t in, int64_t out, double spec_scale) {
   return static_cast<float>(in) / static_cast<float>(out);
 }
 
-void resample_plain(const float* src, int64_t C, int64_t ih, int64_t iw, int64_t oh, int64_t ow, float sh, float sw,
-                    float* dst) {
+// Tap tables of the plain (non-AA) kernel along one axis: first tap and
+// 4 coefficients per output sample, taps clamped to the border later.
+struct PlainAxis {
+  std::vector<int64_t> first;
+  std::vector<float> coef;  // out x 4
+};
+
+PlainAxis plain_axis(int64_t out, float scale) {
   constexpr float A = -0.75f;
-  if (ih == oh && iw == ow) {
-    std::memcpy(dst, src, static_cast<size_t>(C * ih * iw) * sizeof(float));
-    return;
-  }
-  // Per output column: first tap and 4 coefficients (shared by all rows and planes).
-  std::vector<int64_t> x0(static_cast<size_t>(ow));
-  std::vector<float> cx(static_cast<size_t>(ow) * 4);
-  for (int64_t x = 0; x < ow; ++x) {
-    const float real = sw * (static_cast<float>(x) + 0.5f) - 0.5f;
+  PlainAxis ax;
+  ax.first.resize(static_cast<size_t>(out));
+  ax.coef.resize(static_cast<size_t>(out) * 4);
+  for (int64_t i = 0; i < out; ++i) {
+    const float real = scale * (static_cast<float>(i) + 0.5f) - 0.5f;
     const float fl = std::floor(real);
     const float t = real - fl;
-    x0[static_cast<size_t>(x)] = static_cast<int64_t>(fl);
-    float* c = &cx[static_cast<size_t>(x) * 4];
+    ax.first[static_cast<size_t>(i)] = static_cast<int64_t>(fl) - 1;
+    float* c = &ax.coef[static_cast<size_t>(i) * 4];
     c[0] = cubic2(t + 1, A);
     c[1] = cubic1(t, A);
     c[2] = cubic1(1 - t, A);
     c[3] = cubic2(2 - t, A);
   }
-  auto clampi = [](int64_t v, int64_t hi) { return std::min(std::max<int64_t>(v, 0), hi - 1); };
-  for (int64_t c = 0; c < C; ++c) {
-    const float* plane = src + c * ih * iw;
-    float* out = dst + c * oh * ow;
-    for (int64_t y = 0; y < oh; ++y) {
-      const float real = sh * (static_cast<float>(y) + 0.5f) - 0.5f;
-      const float fl = std::floor(real);
-      const float t = real - fl;
-      const int64_t y0 = static_cast<int64_t>(fl);
-      const float cy[4] = {cubic2(t + 1, A), cubic1(t, A), cubic1(1 - t, A), cubic2(2 - t, A)};
-      const float* rows[4];
-      for (int k = 0; k < 4; ++k) rows[k] = plane + clampi(y0 - 1 + k, ih) * iw;
-      for (int64_t x = 0; x < ow; ++x) {
-        const float* cxx = &cx[static_cast<size_t>(x) * 4];
-        const int64_t xs[4] = {clampi(x0[static_cast<size_t>(x)] - 1, iw), clampi(x0[static_cast<size_t>(x)], iw),
-                               clampi(x0[static_cast<size_t>(x)] + 1, iw), clampi(x0[static_cast<size_t>(x)] + 2, iw)};
-        float col[4];
-        for (int k = 0; k < 4; ++k) {
-          const float* r = rows[k];
-          col[k] = r[xs[0]] * cxx[0] + r[xs[1]] * cxx[1] + r[xs[2]] * cxx[2] + r[xs[3]] * cxx[3];
-        }
-        out[y * ow + x] = col[0] * cy[0] + col[1] * cy[1] + col[2] * cy[2] + col[3] * cy[3];
-      }
-    }
-  }
+  return ax;
 }
 
 // Antialiased weights along one axis (PyTorch's _compute_weights_aa with the
@@ -111,48 +89,121 @@ AxisWeights aa_weights(int64_t in, int64_t out, float scale) {
   return aw;
 }
 
-void resample_aa(const float* src, int64_t C, int64_t ih, int64_t iw, int64_t oh, int64_t ow, float sh, float sw,
-                 float* dst) {
-  // Horizontal pass first (as PyTorch), into [C, ih, ow]; then vertical.
+}  // namespace
+
+struct BicubicResampler::Impl {
+  int64_t ih, iw, oh, ow;
+  bool aa;
+  PlainAxis py, px;    // plain
+  AxisWeights ay, ax;  // antialiased
   std::vector<float> tmp;
-  const float* h_out = src;
-  if (ow != iw) {
-    const AxisWeights aw = aa_weights(iw, ow, sw);
-    tmp.resize(static_cast<size_t>(C * ih * ow));
-    for (int64_t r = 0; r < C * ih; ++r) {
-      const float* in = src + r * iw;
-      float* out = tmp.data() + r * ow;
-      for (int64_t x = 0; x < ow; ++x) {
-        const float* w = &aw.w[static_cast<size_t>(x * aw.max_taps)];
-        const float* p = in + aw.start[static_cast<size_t>(x)];
-        float acc = 0.0f;
-        for (int64_t j = 0; j < aw.count[static_cast<size_t>(x)]; ++j) acc += p[j] * w[j];
-        out[x] = acc;
+
+  void run_plain(const float* src, int64_t C, float* dst) const {
+    auto clampi = [](int64_t v, int64_t hi) { return std::min(std::max<int64_t>(v, 0), hi - 1); };
+    for (int64_t c = 0; c < C; ++c) {
+      const float* plane = src + c * ih * iw;
+      float* out = dst + c * oh * ow;
+      for (int64_t y = 0; y < oh; ++y) {
+        const float* cy = &py.coef[static_cast<size_t>(y) * 4];
+        const int64_t y0 = py.first[static_cast<size_t>(y)];
+        const float* rows[4];
+        for (int k = 0; k < 4; ++k) rows[k] = plane + clampi(y0 + k, ih) * iw;
+        for (int64_t x = 0; x < ow; ++x) {
+          const float* cx = &px.coef[static_cast<size_t>(x) * 4];
+          const int64_t x0 = px.first[static_cast<size_t>(x)];
+          const int64_t xs[4] = {clampi(x0, iw), clampi(x0 + 1, iw), clampi(x0 + 2, iw), clampi(x0 + 3, iw)};
+          float col[4];
+          for (int k = 0; k < 4; ++k) {
+            const float* r = rows[k];
+            col[k] = r[xs[0]] * cx[0] + r[xs[1]] * cx[1] + r[xs[2]] * cx[2] + r[xs[3]] * cx[3];
+          }
+          out[y * ow + x] = col[0] * cy[0] + col[1] * cy[1] + col[2] * cy[2] + col[3] * cy[3];
+        }
       }
     }
-    h_out = tmp.data();
   }
-  if (oh == ih) {
-    std::memcpy(dst, h_out, static_cast<size_t>(C * oh * ow) * sizeof(float));
-    return;
-  }
-  const AxisWeights ah = aa_weights(ih, oh, sh);
-  for (int64_t c = 0; c < C; ++c) {
-    const float* plane = h_out + c * ih * ow;
-    float* out = dst + c * oh * ow;
-    for (int64_t y = 0; y < oh; ++y) {
-      const float* w = &ah.w[static_cast<size_t>(y * ah.max_taps)];
-      const int64_t y0 = ah.start[static_cast<size_t>(y)];
-      for (int64_t x = 0; x < ow; ++x) {
-        float acc = 0.0f;
-        for (int64_t j = 0; j < ah.count[static_cast<size_t>(y)]; ++j) acc += plane[(y0 + j) * ow + x] * w[j];
-        out[y * ow + x] = acc;
+
+  void run_aa(const float* src, int64_t C, float* dst) {
+    // Horizontal pass first (as PyTorch), into [C, ih, ow]; then vertical.
+    const float* h_out = src;
+    if (ow != iw) {
+      for (int64_t r = 0; r < C * ih; ++r) {
+        const float* in = src + r * iw;
+        float* out = tmp.data() + r * ow;
+        for (int64_t x = 0; x < ow; ++x) {
+          const float* w = &ax.w[static_cast<size_t>(x * ax.max_taps)];
+          const float* p = in + ax.start[static_cast<size_t>(x)];
+          float acc = 0.0f;
+          for (int64_t j = 0; j < ax.count[static_cast<size_t>(x)]; ++j) acc += p[j] * w[j];
+          out[x] = acc;
+        }
+      }
+      h_out = tmp.data();
+    }
+    if (oh == ih) {
+      std::memcpy(dst, h_out, static_cast<size_t>(C * oh * ow) * sizeof(float));
+      return;
+    }
+    for (int64_t c = 0; c < C; ++c) {
+      const float* plane = h_out + c * ih * ow;
+      float* out = dst + c * oh * ow;
+      for (int64_t y = 0; y < oh; ++y) {
+        const float* w = &ay.w[static_cast<size_t>(y * ay.max_taps)];
+        const int64_t y0 = ay.start[static_cast<size_t>(y)];
+        for (int64_t x = 0; x < ow; ++x) {
+          float acc = 0.0f;
+          for (int64_t j = 0; j < ay.count[static_cast<size_t>(y)]; ++j) acc += plane[(y0 + j) * ow + x] * w[j];
+          out[y * ow + x] = acc;
+        }
       }
     }
+  }
+};
+
+BicubicResampler::BicubicResampler(int64_t in_h, int64_t in_w, const ResampleSpec& spec, int64_t max_channels)
+    : impl_(std::make_unique<Impl>()) {
+  if (spec.out_h <= 0 || spec.out_w <= 0 || in_h <= 0 || in_w <= 0 || max_channels <= 0) {
+    throw Error("bicubic resample: expected positive sizes, got C=" + std::to_string(max_channels) + " in " +
+                std::to_string(in_h) + "x" + std::to_string(in_w) + " out " + std::to_string(spec.out_h) + "x" +
+                std::to_string(spec.out_w));
+  }
+  Impl& m = *impl_;
+  m.ih = in_h;
+  m.iw = in_w;
+  m.oh = spec.out_h;
+  m.ow = spec.out_w;
+  m.aa = spec.antialias;
+  const float sh = axis_scale(in_h, spec.out_h, spec.scale_h);
+  const float sw = axis_scale(in_w, spec.out_w, spec.scale_w);
+  if (m.aa) {
+    m.ay = aa_weights(in_h, m.oh, sh);
+    m.ax = aa_weights(in_w, m.ow, sw);
+    m.tmp.resize(static_cast<size_t>(max_channels * in_h * m.ow));
+  } else {
+    m.py = plain_axis(m.oh, sh);
+    m.px = plain_axis(m.ow, sw);
   }
 }
 
-}  // namespace
+BicubicResampler::~BicubicResampler() = default;
+BicubicResampler::BicubicResampler(BicubicResampler&&) noexcept = default;
+BicubicResampler& BicubicResampler::operator=(BicubicResampler&&) noexcept = default;
+int64_t BicubicResampler::in_h() const noexcept { return impl_->ih; }
+int64_t BicubicResampler::in_w() const noexcept { return impl_->iw; }
+int64_t BicubicResampler::out_h() const noexcept { return impl_->oh; }
+int64_t BicubicResampler::out_w() const noexcept { return impl_->ow; }
+
+void BicubicResampler::run(const float* src, int64_t channels, float* dst) {
+  Impl& m = *impl_;
+  if (m.ih == m.oh && m.iw == m.ow && !m.aa) {
+    // PyTorch copies when the size does not change.
+    std::memcpy(dst, src, static_cast<size_t>(channels * m.ih * m.iw) * sizeof(float));
+  } else if (m.aa) {
+    m.run_aa(src, channels, dst);
+  } else {
+    m.run_plain(src, channels, dst);
+  }
+}
 
 ResampleSpec resample_to_size(int64_t out_h, int64_t out_w, bool antialias) {
   return ResampleSpec{out_h, out_w, 0.0, 0.0, antialias};
@@ -172,18 +223,8 @@ ResampleSpec resample_by_factor(int64_t in_h, int64_t in_w, double factor_h, dou
 }
 
 void bicubic_resample(const float* src, int64_t C, int64_t in_h, int64_t in_w, const ResampleSpec& spec, float* dst) {
-  if (spec.out_h <= 0 || spec.out_w <= 0 || in_h <= 0 || in_w <= 0 || C <= 0) {
-    throw Error("bicubic resample: expected positive sizes, got C=" + std::to_string(C) + " in " +
-                std::to_string(in_h) + "x" + std::to_string(in_w) + " out " + std::to_string(spec.out_h) + "x" +
-                std::to_string(spec.out_w));
-  }
-  const float sh = axis_scale(in_h, spec.out_h, spec.scale_h);
-  const float sw = axis_scale(in_w, spec.out_w, spec.scale_w);
-  if (spec.antialias) {
-    resample_aa(src, C, in_h, in_w, spec.out_h, spec.out_w, sh, sw, dst);
-  } else {
-    resample_plain(src, C, in_h, in_w, spec.out_h, spec.out_w, sh, sw, dst);
-  }
+  BicubicResampler r(in_h, in_w, spec, C);
+  r.run(src, C, dst);
 }
 
 }  // namespace pp::engine

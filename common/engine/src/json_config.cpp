@@ -25,7 +25,23 @@ JsonConfig::JsonConfig(const std::string& path) : path_(path), impl_(std::make_u
 JsonConfig::~JsonConfig() = default;
 JsonConfig::JsonConfig(JsonConfig&&) noexcept = default;
 
-bool JsonConfig::has(const std::string& key) const { return impl_->j.contains(key) && !impl_->j[key].is_null(); }
+namespace {
+// "a/b" looks up j["a"]["b"]; null when any step is missing.
+const nlohmann::json* lookup(const nlohmann::json& root, const std::string& key) {
+  const nlohmann::json* cur = &root;
+  size_t pos = 0;
+  for (;;) {
+    const size_t slash = key.find('/', pos);
+    const std::string part = key.substr(pos, slash == std::string::npos ? std::string::npos : slash - pos);
+    if (!cur->is_object() || !cur->contains(part)) return nullptr;
+    cur = &(*cur)[part];
+    if (slash == std::string::npos) return cur->is_null() ? nullptr : cur;
+    pos = slash + 1;
+  }
+}
+}  // namespace
+
+bool JsonConfig::has(const std::string& key) const { return lookup(impl_->j, key) != nullptr; }
 
 namespace {
 [[noreturn]] void wrong(const std::string& path, const std::string& key, const char* expected, const nlohmann::json& v) {
@@ -35,25 +51,25 @@ namespace {
 
 int64_t JsonConfig::get_int(const std::string& key) const {
   if (!has(key)) throw Error(path_ + ": missing required key '" + key + "' (an integer)");
-  const auto& v = impl_->j[key];
+  const auto& v = *lookup(impl_->j, key);
   if (!v.is_number_integer()) wrong(path_, key, "an integer", v);
   return v.get<int64_t>();
 }
 double JsonConfig::get_double(const std::string& key) const {
   if (!has(key)) throw Error(path_ + ": missing required key '" + key + "' (a number)");
-  const auto& v = impl_->j[key];
+  const auto& v = *lookup(impl_->j, key);
   if (!v.is_number()) wrong(path_, key, "a number", v);
   return v.get<double>();
 }
 bool JsonConfig::get_bool(const std::string& key) const {
   if (!has(key)) throw Error(path_ + ": missing required key '" + key + "' (true or false)");
-  const auto& v = impl_->j[key];
+  const auto& v = *lookup(impl_->j, key);
   if (!v.is_boolean()) wrong(path_, key, "true or false", v);
   return v.get<bool>();
 }
 std::string JsonConfig::get_string(const std::string& key) const {
   if (!has(key)) throw Error(path_ + ": missing required key '" + key + "' (a string)");
-  const auto& v = impl_->j[key];
+  const auto& v = *lookup(impl_->j, key);
   if (!v.is_string()) wrong(path_, key, "a string", v);
   return v.get<std::string>();
 }
@@ -67,7 +83,7 @@ std::string JsonConfig::get_string(const std::string& key, const std::string& fa
 }
 std::vector<double> JsonConfig::get_doubles(const std::string& key, const std::vector<double>& fallback) const {
   if (!has(key)) return fallback;
-  const auto& v = impl_->j[key];
+  const auto& v = *lookup(impl_->j, key);
   if (!v.is_array()) wrong(path_, key, "an array of numbers", v);
   std::vector<double> out;
   for (const auto& x : v) {

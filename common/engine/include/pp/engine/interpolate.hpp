@@ -15,6 +15,7 @@
 /// for the coordinate mapping, and the output size is floor(in * factor)).
 
 #include <cstdint>
+#include <memory>
 
 namespace pp::engine {
 
@@ -31,8 +32,28 @@ ResampleSpec resample_to_size(int64_t out_h, int64_t out_w, bool antialias);
 ResampleSpec resample_by_factor(int64_t in_h, int64_t in_w, double factor_h, double factor_w, bool antialias);
 
 /// Resamples C planes of [in_h, in_w] (src, contiguous) to [out_h, out_w]
-/// (dst, contiguous). Allocates a row buffer for the AA path; meant for load
-/// time and preprocessing set-up, not per-frame loops.
+/// (dst, contiguous). Allocates its tables; for per-frame use keep a
+/// BicubicResampler.
 void bicubic_resample(const float* src, int64_t C, int64_t in_h, int64_t in_w, const ResampleSpec& spec, float* dst);
+
+/// A resampling of one input size, with its tap tables and scratch built
+/// once: run() allocates nothing. Not thread-safe (owns its scratch).
+class BicubicResampler {
+ public:
+  /// `max_channels`: the most planes one run() will get.
+  BicubicResampler(int64_t in_h, int64_t in_w, const ResampleSpec& spec, int64_t max_channels);
+  ~BicubicResampler();
+  BicubicResampler(BicubicResampler&&) noexcept;
+  BicubicResampler& operator=(BicubicResampler&&) noexcept;
+  void run(const float* src, int64_t channels, float* dst);
+  int64_t in_h() const noexcept;
+  int64_t in_w() const noexcept;
+  int64_t out_h() const noexcept;
+  int64_t out_w() const noexcept;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
 
 }  // namespace pp::engine

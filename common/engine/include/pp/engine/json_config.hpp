@@ -17,6 +17,7 @@ class JsonConfig {
   JsonConfig(JsonConfig&&) noexcept;
   const std::string& path() const noexcept { return path_; }
 
+  /// Keys may name nested values: "size/shortest_edge".
   bool has(const std::string& key) const;
   /// Required values: throw when missing or of another type.
   int64_t get_int(const std::string& key) const;

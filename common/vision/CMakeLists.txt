@@ -1,0 +1,5 @@
+# Image preprocessing for the encoders (HF image-processor semantics).
+add_library(pp_vision STATIC src/preprocess.cpp)
+add_library(pp::vision ALIAS pp_vision)
+target_include_directories(pp_vision PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+target_link_libraries(pp_vision PUBLIC pp::engine PRIVATE pp::warnings)

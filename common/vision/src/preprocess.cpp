@@ -1,0 +1,139 @@
+#include "pp/vision/preprocess.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+#include "pp/engine/json_config.hpp"
+#include "pp/util/checksum.hpp"
+#include "pp/util/error.hpp"
+
+namespace pp::vision {
+
+PreprocessConfig PreprocessConfig::dinov2_default() { return PreprocessConfig{}; }
+
+PreprocessConfig PreprocessConfig::from_hf(const std::string& path) {
+  engine::JsonConfig j(path);
+  PreprocessConfig c;
+  c.resize = j.get_bool("do_resize", true) ? PreprocessConfig::Resize::kShortestEdge : PreprocessConfig::Resize::kNone;
+  if (c.resize != PreprocessConfig::Resize::kNone) {
+    if (j.has("size/shortest_edge")) {
+      c.shortest_edge = j.get_int("size/shortest_edge");
+    } else if (j.has("size/height") && j.has("size/width")) {
+      c.resize = PreprocessConfig::Resize::kFixed;
+      c.resize_h = j.get_int("size/height");
+      c.resize_w = j.get_int("size/width");
+    } else if (j.has("size")) {
+      throw Error(path + ": key 'size': expected {\"shortest_edge\": N} or {\"height\": H, \"width\": W}");
+    }
+    const int64_t resample = j.get_int("resample", 3);
+    if (resample != 3) {
+      throw Error(path + ": key 'resample': only 3 (PIL bicubic) is supported, got " + std::to_string(resample));
+    }
+  }
+  c.center_crop = j.get_bool("do_center_crop", false);
+  if (c.center_crop) {
+    c.crop_h = j.get_int("crop_size/height", 224);
+    c.crop_w = j.get_int("crop_size/width", 224);
+  }
+  c.rescale = j.get_bool("do_rescale", true) ? j.get_double("rescale_factor", 1.0 / 255.0) : 1.0;
+  c.normalize = j.get_bool("do_normalize", true);
+  if (c.normalize) {
+    auto mean = j.get_doubles("image_mean", {0.485, 0.456, 0.406});
+    auto sd = j.get_doubles("image_std", {0.229, 0.224, 0.225});
+    if (mean.size() != 3 || sd.size() != 3) {
+      throw Error(path + ": keys 'image_mean'/'image_std': expected 3 values each, got " + std::to_string(mean.size()) +
+                  " and " + std::to_string(sd.size()));
+    }
+    for (int k = 0; k < 3; ++k) {
+      if (sd[static_cast<size_t>(k)] <= 0) throw Error(path + ": key 'image_std': expected values > 0");
+      c.mean[k] = mean[static_cast<size_t>(k)];
+      c.std[k] = sd[static_cast<size_t>(k)];
+    }
+  }
+  return c;
+}
+
+std::pair<int64_t, int64_t> PreprocessConfig::resized_size(int64_t h, int64_t w) const {
+  switch (resize) {
+    case Resize::kNone: return {h, w};
+    case Resize::kFixed: return {resize_h, resize_w};
+    case Resize::kShortestEdge: {
+      // HF get_resize_output_image_size(default_to_square=False): the short
+      // side becomes `shortest_edge`, the long side int(size * long / short).
+      const bool h_short = h <= w;
+      const int64_t s = h_short ? h : w, l = h_short ? w : h;
+      const int64_t new_l = static_cast<int64_t>(static_cast<double>(shortest_edge) * static_cast<double>(l) /
+                                                 static_cast<double>(s));
+      return h_short ? std::make_pair(shortest_edge, new_l) : std::make_pair(new_l, shortest_edge);
+    }
+  }
+  return {h, w};
+}
+
+std::pair<int64_t, int64_t> PreprocessConfig::output_size(int64_t h, int64_t w) const {
+  auto r = resized_size(h, w);
+  return center_crop ? std::make_pair(crop_h, crop_w) : r;
+}
+
+Preprocessor::Preprocessor(PreprocessConfig config) : config_(config) {}
+Preprocessor::~Preprocessor() = default;
+
+uint64_t Preprocessor::fingerprint() const noexcept {
+  const PreprocessConfig& c = config_;
+  const double v[] = {static_cast<double>(c.resize), static_cast<double>(c.shortest_edge),
+                      static_cast<double>(c.resize_h), static_cast<double>(c.resize_w), c.antialias ? 1.0 : 0.0,
+                      c.center_crop ? 1.0 : 0.0, static_cast<double>(c.crop_h), static_cast<double>(c.crop_w),
+                      c.round_to_uint8 ? 1.0 : 0.0, c.rescale, c.normalize ? 1.0 : 0.0, c.mean[0], c.mean[1],
+                      c.mean[2], c.std[0], c.std[1], c.std[2]};
+  return hash64(v, sizeof(v), 0x70726570);
+}
+
+void Preprocessor::run(const uint8_t* image, int64_t h, int64_t w, ChannelOrder order, float* dst) {
+  if (h <= 0 || w <= 0) throw Error("preprocess: empty image " + std::to_string(h) + "x" + std::to_string(w));
+  const auto [rh, rw] = config_.resized_size(h, w);
+  const auto [oh, ow] = config_.output_size(h, w);
+  if (rh < oh || rw < ow) {
+    throw Error("preprocess: image " + std::to_string(h) + "x" + std::to_string(w) + " resizes to " +
+                std::to_string(rh) + "x" + std::to_string(rw) + ", smaller than the crop " + std::to_string(oh) + "x" +
+                std::to_string(ow));
+  }
+  // HWC bytes -> RGB float planes (0..255).
+  if (planes_.size() < static_cast<size_t>(3 * h * w)) planes_.resize(static_cast<size_t>(3 * h * w));
+  const int r_src = order == ChannelOrder::kRGB ? 0 : 2, b_src = 2 - r_src;
+  float* P = planes_.data();
+  for (int64_t i = 0; i < h * w; ++i) {
+    P[i] = image[3 * i + r_src];
+    P[h * w + i] = image[3 * i + 1];
+    P[2 * h * w + i] = image[3 * i + b_src];
+  }
+  const float* src = P;
+  if (rh != h || rw != w) {
+    auto key = std::make_pair(h, w);
+    auto it = resamplers_.find(key);
+    if (it == resamplers_.end()) {
+      it = resamplers_
+               .emplace(key, engine::BicubicResampler(h, w, engine::resample_to_size(rh, rw, config_.antialias), 3))
+               .first;
+    }
+    if (resized_.size() < static_cast<size_t>(3 * rh * rw)) resized_.resize(static_cast<size_t>(3 * rh * rw));
+    it->second.run(P, 3, resized_.data());
+    src = resized_.data();
+  }
+  // HF center_crop: top = (h - crop) // 2, left = (w - crop) // 2.
+  const int64_t top = (rh - oh) / 2, left = (rw - ow) / 2;
+  for (int c = 0; c < 3; ++c) {
+    const float scale = static_cast<float>(config_.rescale / (config_.normalize ? config_.std[c] : 1.0));
+    const float shift = static_cast<float>(config_.normalize ? config_.mean[c] / config_.std[c] : 0.0);
+    for (int64_t y = 0; y < oh; ++y) {
+      const float* row = src + (c * rh + top + y) * rw + left;
+      float* out = dst + (c * oh + y) * ow;
+      for (int64_t x = 0; x < ow; ++x) {
+        float v = row[x];
+        if (config_.round_to_uint8 && src != P) v = std::min(255.0f, std::max(0.0f, std::nearbyint(v)));
+        out[x] = v * scale - shift;
+      }
+    }
+  }
+}
+
+}  // namespace pp::vision
