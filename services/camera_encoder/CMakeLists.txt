@@ -1,1 +1,12 @@
 add_subdirectory(config)   # pp::camera_encoder_config: schema of deploy/camera_encoder.pbtxt
+
+# The service as a library (tests link it) and a thin main.
+add_library(pp_camera_encoder STATIC src/camera.cpp src/service.cpp)
+add_library(pp::camera_encoder ALIAS pp_camera_encoder)
+target_include_directories(pp_camera_encoder PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+target_link_libraries(pp_camera_encoder PUBLIC pp::camera_encoder_config pp::vision pp::models pp::dds pp::msgs
+  pp::log pp::util PRIVATE pp::warnings)
+
+add_executable(pp_camera_encoder_main src/main.cpp)
+set_target_properties(pp_camera_encoder_main PROPERTIES OUTPUT_NAME pp_camera_encoder)
+target_link_libraries(pp_camera_encoder_main PRIVATE pp::camera_encoder pp::config pp::warnings)

@@ -1,0 +1,330 @@
+#include "pp/camera_encoder/service.hpp"
+
+#include <time.h>
+
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+
+#include "pp/camera_encoder/camera.hpp"
+#include "pp/dds/endpoint.hpp"
+#include "pp/dds/waitset.hpp"
+#include "pp/engine/backend.hpp"
+#include "pp/log/log.hpp"
+#include "pp/models/dinov2.hpp"
+#include "pp/msgs/sample.hpp"
+#include "pp/msgs/types.hpp"
+#include "pp/util/checksum.hpp"
+#include "pp/util/error.hpp"
+#include "pp/util/stats.hpp"
+#include "pp/util/time.hpp"
+
+namespace pp::camera_encoder {
+
+namespace {
+
+uint16_t float_to_half(float f) {
+  uint32_t x;
+  std::memcpy(&x, &f, 4);
+  const uint32_t sign = (x >> 16) & 0x8000u;
+  int32_t exp = static_cast<int32_t>((x >> 23) & 0xffu) - 127 + 15;
+  uint32_t mant = x & 0x7fffffu;
+  if (((x >> 23) & 0xffu) == 0xffu) return static_cast<uint16_t>(sign | 0x7c00u | (mant ? 0x200u : 0u));
+  if (exp >= 31) return static_cast<uint16_t>(sign | 0x7c00u);  // overflow -> inf
+  if (exp <= 0) {
+    if (exp < -10) return static_cast<uint16_t>(sign);
+    mant |= 0x800000u;
+    const uint32_t shift = static_cast<uint32_t>(14 - exp);
+    uint32_t h = mant >> shift;
+    const uint32_t rem = mant & ((1u << shift) - 1), half = 1u << (shift - 1);
+    if (rem > half || (rem == half && (h & 1u))) ++h;
+    return static_cast<uint16_t>(sign | h);
+  }
+  uint32_t h = (static_cast<uint32_t>(exp) << 10) | (mant >> 13);
+  const uint32_t rem = mant & 0x1fffu;
+  if (rem > 0x1000u || (rem == 0x1000u && (h & 1u))) ++h;  // round to nearest even
+  return static_cast<uint16_t>(sign | h);
+}
+
+// Writes `n` floats as dtype into `dst` (bytes).
+void store(const float* src, size_t n, pp_msg_TensorDtype dtype, uint8_t* dst) {
+  if (dtype == pp_msg_TENSOR_DTYPE_F32) {
+    std::memcpy(dst, src, n * 4);
+  } else {
+    for (size_t i = 0; i < n; ++i) {
+      const uint16_t h = float_to_half(src[i]);
+      std::memcpy(dst + 2 * i, &h, 2);
+    }
+  }
+}
+
+}  // namespace
+
+struct EncoderService::Impl {
+  config::CameraEncoderConfig cfg;
+  std::unique_ptr<engine::Backend> backend;
+  std::unique_ptr<models::Dinov2> model;
+  std::unique_ptr<vision::Preprocessor> preprocess;
+  std::unique_ptr<MultiViewCapture> capture;
+  std::unique_ptr<dds::Participant> participant;
+  std::unique_ptr<dds::Writer<pp_msg_PatchFeatures>> features_writer;
+  std::unique_ptr<dds::Writer<pp_msg_ServiceStatus>> status_writer;
+  std::atomic<bool> stop{false};
+  uint64_t fingerprint = 0;
+  int64_t image_h = 0, image_w = 0;
+  pp_msg_TensorDtype dtype = pp_msg_TENSOR_DTYPE_F32;
+
+  // per-frame buffers, sized at start
+  std::vector<Frame> frames;
+  std::vector<uint64_t> last_seq;
+  std::vector<float> pixels;
+  std::vector<uint8_t> payload, cls, pooled;
+  std::vector<int64_t> capture_ns;
+  std::vector<char> view_ids;
+
+  // statistics
+  LatencyWindow lat_preprocess{1024}, lat_encode{1024}, lat_capture_to_publish{1024};
+  RateMeter rate_out;
+  uint64_t published = 0, write_failures = 0, skew_waits = 0, status_seq = 0;
+  int64_t start_ns = wall_ns();
+};
+
+EncoderService::EncoderService(const config::CameraEncoderConfig& cfg) : impl_(std::make_unique<Impl>()) {
+  Impl& m = *impl_;
+  m.cfg = cfg;
+  const auto& enc = cfg.encoder();
+  if (enc.backend() != "cpu") {
+    throw ConfigError("encoder.backend: expected \"cpu\" (the CUDA backend is a later issue), got \"" + enc.backend() +
+                      "\"");
+  }
+  m.backend = engine::make_cpu_backend(static_cast<int>(enc.threads()));
+
+  // Preprocessing: the model folder's preprocessor_config.json, else DINOv2's.
+  const std::string pp_json = enc.model_dir() + "/preprocessor_config.json";
+  vision::PreprocessConfig pc = std::filesystem::exists(pp_json) ? vision::PreprocessConfig::from_hf(pp_json)
+                                                                  : vision::PreprocessConfig::dinov2_default();
+  m.preprocess = std::make_unique<vision::Preprocessor>(pc);
+  if (cfg.cameras_size() < 1) throw ConfigError("cameras: expected at least one camera");
+  const auto out0 = pc.output_size(cfg.cameras(0).height(), cfg.cameras(0).width());
+  for (const auto& cam : cfg.cameras()) {
+    if (pc.output_size(cam.height(), cam.width()) != out0) {
+      throw ConfigError("camera '" + cam.id() + "': preprocesses to another size than camera '" + cfg.cameras(0).id() +
+                        "'; all views of a cell must give the same input size");
+    }
+  }
+  m.image_h = out0.first;
+  m.image_w = out0.second;
+
+  models::Dinov2Options mo;
+  mo.interpolation = enc.pos_embed_interpolation() == config::EncoderSpec::OFFSET ? models::PosEmbedInterpolation::kOffset
+                                                                                   : models::PosEmbedInterpolation::kSize;
+  mo.max_batch = cfg.cameras_size();
+  mo.image_h = m.image_h;
+  mo.image_w = m.image_w;
+  const int64_t t0 = mono_ns();
+  m.model = std::make_unique<models::Dinov2>(enc.model_dir(), mo, *m.backend);
+  spdlog::info("loaded {} ({} layers, D={}) from {} in {:.0f} ms", m.model->config().model_type,
+               m.model->config().layers, m.model->config().hidden, enc.model_dir(),
+               static_cast<double>(mono_ns() - t0) / 1e6);
+  {
+    // Encoder identity = weights + interpolation (model) + preprocessing.
+    const uint64_t parts[2] = {m.model->fingerprint(), m.preprocess->fingerprint()};
+    m.fingerprint = hash64(parts, sizeof(parts));
+  }
+  m.dtype = cfg.output_dtype() == config::CameraEncoderConfig::F16 ? pp_msg_TENSOR_DTYPE_F16 : pp_msg_TENSOR_DTYPE_F32;
+
+  // Buffers for the worst case (all views), once.
+  const size_t V = static_cast<size_t>(cfg.cameras_size());
+  const int64_t p = m.model->config().patch, D = m.model->config().hidden;
+  const size_t N = static_cast<size_t>((m.image_h / p) * (m.image_w / p));
+  const size_t es = m.dtype == pp_msg_TENSOR_DTYPE_F32 ? 4 : 2;
+  m.pixels.resize(V * 3 * static_cast<size_t>(m.image_h * m.image_w));
+  m.payload.resize(V * N * static_cast<size_t>(D) * es);
+  m.cls.resize(V * static_cast<size_t>(D) * es);
+  m.pooled.resize(V * static_cast<size_t>(D) * es);
+  m.capture_ns.resize(V);
+  m.view_ids.assign(V * sizeof(pp_msg_Id), '\0');
+  m.last_seq.assign(V, 0);
+  for (size_t i = 0; i < V; ++i) {
+    if (!msgs::set_string(reinterpret_cast<pp_msg_Id*>(m.view_ids.data())[i], cfg.cameras(static_cast<int>(i)).id())) {
+      throw ConfigError("cameras[" + std::to_string(i) + "].id: longer than 63 characters");
+    }
+  }
+
+  dds::ParticipantOptions po;
+  po.domain_id = cfg.dds().domain_id();
+  po.partition = cfg.dds().partition();
+  po.cyclone_config = cfg.dds().cyclone_config();
+  po.name = cfg.identity().service_id();
+  m.participant = std::make_unique<dds::Participant>(po);
+  dds::EndpointOptions eo;
+  eo.max_sample_bytes = cfg.dds().max_sample_bytes();
+  dds::QosSpec fq = dds::profile("features");
+  for (const auto& o : cfg.dds().qos()) {
+    if (o.profile() == "features") {
+      if (o.has_depth()) fq.depth = static_cast<int32_t>(o.depth());
+      if (o.has_deadline_ms()) fq.deadline_ns = static_cast<int64_t>(o.deadline_ms() * 1e6);
+      if (o.has_lease_ms()) fq.lease_ns = static_cast<int64_t>(o.lease_ms() * 1e6);
+    } else {
+      dds::profile(o.profile());  // unknown names are config errors
+    }
+  }
+  m.features_writer = std::make_unique<dds::Writer<pp_msg_PatchFeatures>>(*m.participant, fq, eo);
+  m.status_writer = std::make_unique<dds::Writer<pp_msg_ServiceStatus>>(*m.participant);
+
+  std::vector<std::unique_ptr<CameraSource>> cams;
+  for (const auto& cam : cfg.cameras()) cams.push_back(make_camera(cam));
+  m.capture = std::make_unique<MultiViewCapture>(std::move(cams));
+}
+
+EncoderService::~EncoderService() = default;
+
+uint64_t EncoderService::fingerprint() const noexcept { return impl_->fingerprint; }
+
+void EncoderService::stop() noexcept { impl_->stop = true; }
+
+int EncoderService::run() {
+  Impl& m = *impl_;
+  const auto& cfg = m.cfg;
+  const int64_t period = static_cast<int64_t>(1e9 / cfg.rate_hz());
+  const int64_t status_period = static_cast<int64_t>(cfg.status_period_s() * 1e9);
+  const int64_t skew = static_cast<int64_t>(cfg.max_view_skew_ms() * 1e6);
+  const size_t V = m.capture->views();
+  const int64_t D = m.model->config().hidden;
+  log::RateLimiter warn_limit(5 * kNsPerS);
+  int64_t next = mono_ns();
+  int64_t next_status = next + status_period;
+  uint64_t frame_seq = 0;
+  spdlog::info("publishing {} views at {:.1f} Hz as {} ({}x{} input), fingerprint {:016x}", V, cfg.rate_hz(),
+               m.dtype == pp_msg_TENSOR_DTYPE_F16 ? "f16" : "f32", m.image_h, m.image_w, m.fingerprint);
+
+  while (!m.stop) {
+    // Wait for the next tick; then for a fresh, consistent set of views
+    // (bounded by the tick period, counted as a skew wait if it fails).
+    timespec ts{static_cast<time_t>(next / kNsPerS), static_cast<long>(next % kNsPerS)};
+    clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr);
+    next += period;
+    if (next < mono_ns()) next = mono_ns();  // fell behind: skip ticks, do not burst
+    bool got = false;
+    while (!m.stop && mono_ns() < next) {
+      if (m.capture->latest(m.frames, m.last_seq, skew)) {
+        got = true;
+        break;
+      }
+      timespec nap{0, 2'000'000};  // frames arrive every few ms: re-check soon
+      nanosleep(&nap, nullptr);
+    }
+    if (!got) {
+      ++m.skew_waits;
+    } else {
+      const int64_t t_pre = mono_ns();
+      const size_t plane = static_cast<size_t>(3 * m.image_h * m.image_w);
+      for (size_t v = 0; v < V; ++v) {
+        const Frame& f = m.frames[v];
+        m.preprocess->run(f.pixels.data(), f.height, f.width, f.order, m.pixels.data() + v * plane);
+        m.capture_ns[v] = f.capture_ns;
+        m.last_seq[v] = f.seq;
+      }
+      const int64_t t_enc = mono_ns();
+      const int64_t enc_start_wall = wall_ns();
+      auto out = m.model->forward(m.pixels.data(), static_cast<int64_t>(V), m.image_h, m.image_w);
+      const int64_t enc_end_wall = wall_ns();
+      const int64_t t_done = mono_ns();
+      m.lat_preprocess.record(t_enc - t_pre);
+      m.lat_encode.record(t_done - t_enc);
+
+      const size_t tokens = static_cast<size_t>(out.batch * out.patches * out.dim);
+      const size_t es = m.dtype == pp_msg_TENSOR_DTYPE_F32 ? 4 : 2;
+      store(out.patch_tokens, tokens, m.dtype, m.payload.data());
+      const size_t vec = static_cast<size_t>(out.batch * D);
+      if (cfg.publish_cls()) store(out.cls, vec, m.dtype, m.cls.data());
+      if (cfg.publish_pooled()) store(out.pooled, vec, m.dtype, m.pooled.data());
+
+      pp_msg_PatchFeatures s{};
+      int64_t oldest = m.capture_ns[0];
+      for (size_t v = 1; v < V; ++v) oldest = std::min(oldest, m.capture_ns[v]);
+      msgs::set_header(s.header, cfg.identity().service_id(), ++frame_seq, oldest);
+      msgs::set_string(s.cell_id, cfg.identity().cell_id());
+      s.frame_seq = frame_seq;
+      msgs::borrow(s.capture_ns, m.capture_ns.data(), V);
+      msgs::borrow(s.view_ids, reinterpret_cast<pp_msg_Id*>(m.view_ids.data()), V);
+      s.encode_start_ns = enc_start_wall;
+      s.encode_end_ns = enc_end_wall;
+      msgs::set_string(s.encoder_id, std::filesystem::path(cfg.encoder().model_dir()).filename().string());
+      s.encoder_fingerprint = m.fingerprint;
+      s.num_views = static_cast<uint16_t>(V);
+      s.grid_h = static_cast<uint16_t>(out.grid_h);
+      s.grid_w = static_cast<uint16_t>(out.grid_w);
+      s.token_dim = static_cast<uint16_t>(out.dim);
+      s.dtype = m.dtype;
+      msgs::borrow(s.payload, m.payload.data(), tokens * es);
+      msgs::borrow(s.cls, m.cls.data(), cfg.publish_cls() ? vec * es : 0);
+      msgs::borrow(s.pooled, m.pooled.data(), cfg.publish_pooled() ? vec * es : 0);
+      const dds::Status st = m.features_writer->write(s);
+      if (st == dds::Status::kOk) {
+        ++m.published;
+        m.rate_out.tick(mono_ns(), s.payload._length);
+        m.lat_capture_to_publish.record(wall_ns() - oldest);
+      } else {
+        ++m.write_failures;
+        if (warn_limit.admit(mono_ns())) {
+          spdlog::warn("PatchFeatures write failed: {} ({} failures so far)", dds::to_string(st), m.write_failures);
+        }
+      }
+    }
+
+    if (mono_ns() >= next_status) {
+      next_status += status_period;
+      pp_msg_ServiceStatus ss{};
+      msgs::set_header(ss.header, cfg.identity().service_id(), ++m.status_seq, wall_ns());
+      msgs::set_string(ss.service_id, cfg.identity().service_id());
+      msgs::set_string(ss.service_kind, "camera_encoder");
+      msgs::set_string(ss.cell_id, cfg.identity().cell_id());
+      ss.start_ns = m.start_ns;
+      ss.window_ns = status_period;
+      std::string problem;
+      std::vector<pp_msg_RateStat> rates(1);
+      msgs::set_string(rates[0].name, "features_out");
+      rates[0].rate_hz = m.rate_out.take(mono_ns()).hz;
+      std::vector<pp_msg_LatencyStat> lats(3);
+      auto fill = [](pp_msg_LatencyStat& l, const char* name, const LatencyWindow& w) {
+        msgs::set_string(l.name, name);
+        auto s = w.summarize();
+        l.count = s.count;
+        l.p50_ns = s.p50_ns;
+        l.p90_ns = s.p90_ns;
+        l.p99_ns = s.p99_ns;
+        l.max_ns = s.max_ns;
+      };
+      fill(lats[0], "preprocess", m.lat_preprocess);
+      fill(lats[1], "encode", m.lat_encode);
+      fill(lats[2], "capture_to_publish", m.lat_capture_to_publish);
+      std::vector<pp_msg_Counter> counters;
+      auto counter = [&](const std::string& name, uint64_t v) {
+        pp_msg_Counter c{};
+        msgs::set_string(c.name, name);
+        c.value = v;
+        counters.push_back(c);
+      };
+      counter("features_published", m.published);
+      counter("write_failures", m.write_failures);
+      counter("ticks_without_fresh_views", m.skew_waits);
+      for (size_t v = 0; v < V; ++v) {
+        auto vc = m.capture->counters(v);
+        counter(m.capture->view_id(v) + "_frames", vc.frames);
+        counter(m.capture->view_id(v) + "_errors", vc.errors);
+        if (vc.ended || vc.errors) problem = "camera " + m.capture->view_id(v) + ": " + vc.last_error;
+      }
+      msgs::borrow(ss.rates, rates.data(), rates.size());
+      msgs::borrow(ss.latencies, lats.data(), lats.size());
+      msgs::borrow(ss.counters, counters.data(), counters.size());
+      ss.state = problem.empty() ? pp_msg_SERVICE_STATE_RUNNING : pp_msg_SERVICE_STATE_DEGRADED;
+      msgs::set_string(ss.message, problem.substr(0, 1000));
+      m.status_writer->write(ss);
+    }
+  }
+  spdlog::info("stopping: {} feature samples published, {} write failures", m.published, m.write_failures);
+  return 0;
+}
+
+}  // namespace pp::camera_encoder

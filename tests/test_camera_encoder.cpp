@@ -1,0 +1,146 @@
+// The camera-encoder service as a real process over DDS on loopback:
+// synthetic cameras -> preprocessing -> DINOv2 (golden tiny weights) ->
+// PatchFeatures and ServiceStatus; graceful SIGTERM; config errors.
+
+#include <gtest/gtest.h>
+#include <signal.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+
+#include "pp/camera_encoder/camera.hpp"
+#include "pp/dds/waitset.hpp"
+#include "pp/msgs/types.hpp"
+#include "pp/util/process.hpp"
+#include "support.hpp"
+
+namespace {
+
+std::string shared_golden(const std::string& name) {
+  const char* env = std::getenv("PP_SHARED_DIR");
+  return std::string(env && env[0] ? env : pp::test::source_dir() + "/../shared") + "/golden/" + name;
+}
+
+std::string write_config(const std::string& dir, const pp::dds::ParticipantOptions& o, const std::string& extra) {
+  const std::string path = dir + "/camera_encoder.pbtxt";
+  std::ofstream(path) << "identity { service_id: \"enc_test\" cell_id: \"cell7\" }\n"
+                      << "dds { domain_id: " << o.domain_id << " partition: \"" << o.partition
+                      << "\" cyclone_config: \"" << o.cyclone_config << "\" }\n"
+                      << "log { level: \"warn\" }\n" << extra;
+  return path;
+}
+
+TEST(CameraEncoder, PublishesFeaturesFromSyntheticCamerasAndStopsOnSigterm) {
+  auto opts = pp::test::isolated();
+  auto dir = pp::test::temp_dir();
+  const std::string cfg = write_config(dir, opts, R"(
+cameras { id: "cam0" width: 320 height: 240 fps: 30 seed: 1 }
+cameras { id: "cam1" width: 320 height: 240 fps: 30 seed: 2 }
+encoder { model_dir: ")" + shared_golden("dinov2_tiny_reg4") + R"(" threads: 1 }
+rate_hz: 10
+status_period_s: 0.5
+)");
+  pp::dds::Participant p(opts);
+  pp::dds::Reader<pp_msg_PatchFeatures> features(p);
+  pp::dds::Reader<pp_msg_ServiceStatus> status(p);
+  pp::dds::WaitSet ws(p);
+  std::vector<pp_msg_PatchFeatures> got;  // shallow copies: only scalar fields are used after the callback
+  uint64_t fingerprint = 0;
+  bool shapes_ok = true, stamps_ok = true;
+  std::string bad;
+  ws.on_data(features, [&] {
+    features.take_each([&](const pp_msg_PatchFeatures& s, const dds_sample_info_t&) {
+      got.push_back(s);
+      if (s.num_views != 2 || s.grid_h != 16 || s.grid_w != 16 || s.token_dim != 96 ||
+          s.dtype != pp_msg_TENSOR_DTYPE_F32 || s.cls._length != 2 * 96 * 4 || s.pooled._length != 2 * 96 * 4) {
+        shapes_ok = false;
+      }
+      if (s.capture_ns._length != 2 || s.encode_end_ns < s.encode_start_ns || s.header.stamp_ns > s.encode_start_ns ||
+          std::string(s.view_ids._buffer[1]) != "cam1") {
+        stamps_ok = false;
+      }
+      if (fingerprint == 0) fingerprint = s.encoder_fingerprint;
+      if (s.encoder_fingerprint != fingerprint) bad = "fingerprint changed";
+      if (std::string(s.encoder_id) != "dinov2_tiny_reg4" || std::string(s.cell_id) != "cell7") bad = "ids";
+    });
+  });
+  std::string status_text;
+  ws.on_data(status, [&] {
+    status.take_each([&](const pp_msg_ServiceStatus& s, const dds_sample_info_t&) {
+      status_text = std::string(s.service_kind) + " state=" + std::to_string(s.state);
+      for (uint32_t i = 0; i < s.counters._length; ++i) {
+        status_text += " " + std::string(s.counters._buffer[i].name) + "=" + std::to_string(s.counters._buffer[i].value);
+      }
+    });
+  });
+  pp::ChildProcess svc({PP_TEST_CAMERA_ENCODER, "--config", cfg}, dir + "/log.txt");
+  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return got.size() >= 5 && !status_text.empty(); }, 30 * pp::kNsPerS))
+      << "features: " << got.size() << " status: '" << status_text << "'";
+  EXPECT_TRUE(shapes_ok);
+  EXPECT_TRUE(stamps_ok);
+  EXPECT_EQ(bad, "");
+  EXPECT_NE(fingerprint, 0u);
+  for (size_t i = 1; i < got.size(); ++i) EXPECT_GT(got[i].frame_seq, got[i - 1].frame_seq);
+  EXPECT_NE(status_text.find("camera_encoder state=1"), std::string::npos) << status_text;  // RUNNING
+  EXPECT_NE(status_text.find("features_published="), std::string::npos) << status_text;
+  EXPECT_NE(status_text.find("cam1_frames="), std::string::npos) << status_text;
+  EXPECT_EQ(features.counters().invalid.load(), 0u);
+  svc.signal(SIGTERM);
+  ASSERT_TRUE(svc.wait_for(10000)) << "no clean exit 10 s after SIGTERM";
+  EXPECT_EQ(svc.exit_code(), 0);
+  std::filesystem::remove_all(dir);
+}
+
+TEST(CameraEncoder, ConfigErrorsStopTheServiceWithAClearMessage) {
+  auto opts = pp::test::isolated();
+  auto dir = pp::test::temp_dir();
+  const std::string model = shared_golden("dinov2_tiny_sizeinterp");
+  auto run = [&](const std::string& extra) {
+    std::string out;
+    const std::string cfg = write_config(dir, opts, extra);
+    int rc = pp::test::run_command(std::string(PP_TEST_CAMERA_ENCODER) + " --config " + cfg, &out);
+    return std::make_pair(rc, out);
+  };
+  auto [rc1, out1] = run("cameras { id: \"cam0\" kind: VIDEO_CAPTURE uri: \"/dev/video9\" }\nencoder { model_dir: \"" +
+                         model + "\" }\n");
+  EXPECT_EQ(rc1, 2);
+  EXPECT_NE(out1.find("camera 'cam0': kind VIDEO_CAPTURE is not available in this build"), std::string::npos) << out1;
+  auto [rc2, out2] = run("cameras { id: \"cam0\" }\nencoder { model_dir: \"/no/such/model\" }\n");
+  EXPECT_EQ(rc2, 2);
+  EXPECT_NE(out2.find("encoder.model_dir: expected an existing path"), std::string::npos) << out2;
+  auto [rc3, out3] = run("cameras { id: \"cam0\" }\nencoder { model_dir: \"" + model + "\" backend: \"tpu\" }\n");
+  EXPECT_EQ(rc3, 2);
+  EXPECT_NE(out3.find("encoder.backend: expected \"cpu\""), std::string::npos) << out3;
+  std::filesystem::remove_all(dir);
+}
+
+TEST(CameraEncoder, MultiViewCaptureDeliversFreshConsistentViews) {
+  std::vector<std::unique_ptr<pp::camera_encoder::CameraSource>> cams;
+  cams.push_back(std::make_unique<pp::camera_encoder::SyntheticCamera>("a", 64, 48, 50, 1));
+  cams.push_back(std::make_unique<pp::camera_encoder::SyntheticCamera>("b", 64, 48, 50, 2));
+  pp::camera_encoder::MultiViewCapture cap(std::move(cams));
+  std::vector<pp::camera_encoder::Frame> frames;
+  std::vector<uint64_t> last = {0, 0};
+  const int64_t end = pp::mono_ns() + 5 * pp::kNsPerS;
+  int sets = 0;
+  while (sets < 3 && pp::mono_ns() < end) {
+    if (cap.latest(frames, last, 15 * pp::kNsPerMs)) {
+      ASSERT_EQ(frames.size(), 2u);
+      EXPECT_GT(frames[0].seq, last[0]);
+      EXPECT_LE(std::llabs(frames[0].capture_ns - frames[1].capture_ns), 15 * pp::kNsPerMs);
+      EXPECT_EQ(frames[1].pixels.size(), 64u * 48u * 3u);
+      last = {frames[0].seq, frames[1].seq};
+      ++sets;
+    } else {
+      usleep(2000);
+    }
+  }
+  EXPECT_EQ(sets, 3);
+  // Nothing newer than the last set: no set.
+  EXPECT_FALSE(cap.latest(frames, {UINT64_MAX - 1, UINT64_MAX - 1}, 15 * pp::kNsPerMs));
+}
+
+}  // namespace
