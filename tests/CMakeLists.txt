@@ -28,6 +28,7 @@ if(PP_HAVE_FASTDDS_INTEROP)
   add_dependencies(pp_tests pp_fastdds_listen)
 endif()
 
+target_link_libraries(pp_tests PRIVATE pp::opencv)
 gtest_add_tests(TARGET pp_tests TEST_LIST pp_test_names)
 if(NOT PP_HAVE_FASTDDS_INTEROP)
   list(FILTER pp_test_names EXCLUDE REGEX "^Interop\\.")
@@ -38,5 +39,5 @@ set_tests_properties(${pp_test_names} PROPERTIES TIMEOUT 120)
 # parallel ctest does not starve them of the two cores.
 set_tests_properties(FeaturesStream.TwoMegabytesAt30HzZeroLoss Events.DeadlineMissedFiresWhenWriterStops
   Events.LivelinessLostWhenWriterProcessIsKilled Demo.LoopbackDemoRunsAndEveryTopicArrives
-  CameraEncoder.PublishesFeaturesFromSyntheticCamerasAndStopsOnSigterm
+  CameraEncoder.PublishesFeaturesFromSyntheticCamerasAndStopsOnSigterm CameraEncoder.VideoFileImageFolderAndDdsCameras
   PROPERTIES RUN_SERIAL TRUE)

@@ -11,7 +11,12 @@
 #include <filesystem>
 #include <fstream>
 
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
+
 #include "pp/camera_encoder/camera.hpp"
+#include "pp/msgs/sample.hpp"
 #include "pp/dds/waitset.hpp"
 #include "pp/msgs/types.hpp"
 #include "pp/util/process.hpp"
@@ -104,16 +109,84 @@ TEST(CameraEncoder, ConfigErrorsStopTheServiceWithAClearMessage) {
     int rc = pp::test::run_command(std::string(PP_TEST_CAMERA_ENCODER) + " --config " + cfg, &out);
     return std::make_pair(rc, out);
   };
-  auto [rc1, out1] = run("cameras { id: \"cam0\" kind: VIDEO_CAPTURE uri: \"/dev/video9\" }\nencoder { model_dir: \"" +
+  auto [rc1, out1] = run("cameras { id: \"cam0\" kind: VIDEO_CAPTURE uri: \"/no/such/video.avi\" }\nencoder { model_dir: \"" +
                          model + "\" }\n");
   EXPECT_EQ(rc1, 2);
-  EXPECT_NE(out1.find("camera 'cam0': kind VIDEO_CAPTURE is not available in this build"), std::string::npos) << out1;
+  EXPECT_NE(out1.find("camera 'cam0': uri '/no/such/video.avi' is no existing video file"), std::string::npos) << out1;
   auto [rc2, out2] = run("cameras { id: \"cam0\" }\nencoder { model_dir: \"/no/such/model\" }\n");
   EXPECT_EQ(rc2, 2);
   EXPECT_NE(out2.find("encoder.model_dir: expected an existing path"), std::string::npos) << out2;
   auto [rc3, out3] = run("cameras { id: \"cam0\" }\nencoder { model_dir: \"" + model + "\" backend: \"tpu\" }\n");
   EXPECT_EQ(rc3, 2);
   EXPECT_NE(out3.find("encoder.backend: expected \"cpu\""), std::string::npos) << out3;
+  std::filesystem::remove_all(dir);
+}
+
+cv::Mat scene(int i) {
+  cv::Mat m(240, 320, CV_8UC3, cv::Scalar(40, 80, 120));
+  cv::circle(m, cv::Point(40 + 10 * (i % 20), 120), 30, cv::Scalar(255, 255, 255), -1);
+  return m;
+}
+
+// One service run with a view of each other kind: a video file (OpenCV
+// VideoCapture), an image folder, and JPEG CameraFrames over DDS.
+TEST(CameraEncoder, VideoFileImageFolderAndDdsCameras) {
+  auto opts = pp::test::isolated();
+  auto dir = pp::test::temp_dir();
+  {
+    cv::VideoWriter vw(dir + "/clip.avi", cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 30, cv::Size(320, 240));
+    ASSERT_TRUE(vw.isOpened()) << "OpenCV cannot write MJPG/AVI here";
+    for (int i = 0; i < 20; ++i) vw.write(scene(i));
+  }
+  std::filesystem::create_directories(dir + "/frames");
+  for (int i = 0; i < 3; ++i) ASSERT_TRUE(cv::imwrite(dir + "/frames/" + std::to_string(i) + ".png", scene(i)));
+  const std::string cfg = write_config(dir, opts, R"(
+cameras { id: "video" kind: VIDEO_CAPTURE uri: ")" + dir + R"(/clip.avi" width: 320 height: 240 fps: 30 loop: true }
+cameras { id: "folder" kind: IMAGE_FOLDER uri: ")" + dir + R"(/frames" width: 320 height: 240 fps: 30 loop: true }
+cameras { id: "remote0" kind: DDS width: 320 height: 240 fps: 30 }
+encoder { model_dir: ")" + shared_golden("dinov2_tiny_sizeinterp") + R"(" threads: 1 }
+rate_hz: 10
+max_view_skew_ms: 200
+output_dtype: F16
+)");
+  pp::dds::Participant p(opts);
+  pp::dds::Reader<pp_msg_PatchFeatures> features(p);
+  pp::dds::Writer<pp_msg_CameraFrame> frames(p);
+  pp::dds::WaitSet ws(p);
+  int got = 0;
+  bool ok = true;
+  ws.on_data(features, [&] {
+    features.take_each([&](const pp_msg_PatchFeatures& s, const dds_sample_info_t&) {
+      ++got;
+      ok = ok && s.num_views == 3 && s.dtype == pp_msg_TENSOR_DTYPE_F16 && s.payload._length == 3 * 256 * 96 * 2 &&
+           std::string(s.view_ids._buffer[2]) == "remote0";
+    });
+  });
+  pp::ChildProcess svc({PP_TEST_CAMERA_ENCODER, "--config", cfg}, dir + "/log.txt");
+  // Play the remote camera: JPEG frames at ~30 Hz until enough features arrived.
+  std::vector<uint8_t> jpeg;
+  uint64_t seq = 0;
+  const int64_t end = pp::mono_ns() + 40 * pp::kNsPerS;
+  while (got < 4 && pp::mono_ns() < end && svc.running()) {
+    cv::imencode(".jpg", scene(static_cast<int>(seq)), jpeg);
+    pp_msg_CameraFrame f{};
+    pp::msgs::set_header(f.header, "camera-host", ++seq, pp::wall_ns());
+    pp::msgs::set_string(f.camera_id, "remote0");
+    f.capture_ns = pp::wall_ns();
+    f.width = 320;
+    f.height = 240;
+    f.encoding = pp_msg_IMAGE_ENCODING_JPEG;
+    pp::msgs::borrow(f.data, jpeg.data(), jpeg.size());
+    frames.write(f);
+    pp::test::dispatch_until(ws, [] { return false; }, 33 * pp::kNsPerMs);
+  }
+  std::ifstream log(dir + "/log.txt");
+  std::string log_text((std::istreambuf_iterator<char>(log)), std::istreambuf_iterator<char>());
+  EXPECT_GE(got, 4) << log_text;
+  EXPECT_TRUE(ok);
+  svc.signal(SIGTERM);
+  ASSERT_TRUE(svc.wait_for(10000));
+  EXPECT_EQ(svc.exit_code(), 0) << log_text;
   std::filesystem::remove_all(dir);
 }
 

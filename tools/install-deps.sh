@@ -15,6 +15,8 @@ PACKAGES=(
   libprotobuf-dev protobuf-compiler libspdlog-dev libxxhash-dev
   # inference engine: GEMM, JSON headers of safetensors and config.json
   libeigen3-dev libopenblas-openmp-dev nlohmann-json3-dev
+  # camera sources: OpenCV capture (V4L2, files, GStreamer/RTSP) and image codecs
+  libopencv-core-dev libopencv-imgproc-dev libopencv-imgcodecs-dev libopencv-videoio-dev
   # tests
   googletest libgtest-dev
 )

@@ -45,16 +45,6 @@ GrabResult SyntheticCamera::grab(Frame& out, int64_t timeout_ns) {
   return GrabResult::kFrame;
 }
 
-std::unique_ptr<CameraSource> make_camera(const config::CameraSource& cfg) {
-  switch (cfg.kind()) {
-    case config::CameraSource::SYNTHETIC:
-      return std::make_unique<SyntheticCamera>(cfg.id(), cfg.width(), cfg.height(), cfg.fps(), cfg.seed());
-    default:
-      throw ConfigError("camera '" + cfg.id() + "': kind " + config::CameraSource::Kind_Name(cfg.kind()) +
-                        " is not available in this build; available: SYNTHETIC");
-  }
-}
-
 MultiViewCapture::MultiViewCapture(std::vector<std::unique_ptr<CameraSource>> cameras) {
   for (auto& c : cameras) {
     auto s = std::make_unique<Slot>();

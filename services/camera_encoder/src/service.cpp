@@ -173,7 +173,7 @@ EncoderService::EncoderService(const config::CameraEncoderConfig& cfg) : impl_(s
   m.status_writer = std::make_unique<dds::Writer<pp_msg_ServiceStatus>>(*m.participant);
 
   std::vector<std::unique_ptr<CameraSource>> cams;
-  for (const auto& cam : cfg.cameras()) cams.push_back(make_camera(cam));
+  for (const auto& cam : cfg.cameras()) cams.push_back(make_camera(cam, m.participant.get()));
   m.capture = std::make_unique<MultiViewCapture>(std::move(cams));
 }
 

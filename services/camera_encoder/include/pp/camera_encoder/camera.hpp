@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "camera_encoder.pb.h"
+#include "pp/dds/participant.hpp"
 #include "pp/vision/preprocess.hpp"
 
 namespace pp::camera_encoder {
@@ -56,9 +57,12 @@ class SyntheticCamera final : public CameraSource {
   uint64_t seq_ = 0;
 };
 
-/// The source a config entry asks for. Throws pp::ConfigError naming the
-/// camera and kind when this build cannot provide it.
-std::unique_ptr<CameraSource> make_camera(const config::CameraSource& cfg);
+/// The source a config entry asks for: SYNTHETIC, VIDEO_CAPTURE (OpenCV:
+/// device, file, GStreamer pipeline or RTSP URL; devices and streams
+/// reconnect with exponential backoff), IMAGE_FOLDER (sorted images replayed
+/// at fps) or DDS (CameraFrame samples of this camera id, raw or JPEG, read
+/// through `participant`). Throws pp::ConfigError naming the camera.
+std::unique_ptr<CameraSource> make_camera(const config::CameraSource& cfg, dds::Participant* participant);
 
 /// Runs every camera on its own thread; keeps the newest frame of each.
 class MultiViewCapture {
