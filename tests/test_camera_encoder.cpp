@@ -16,6 +16,7 @@
 #include <opencv2/videoio.hpp>
 
 #include "pp/camera_encoder/camera.hpp"
+#include "pp/engine/safetensors.hpp"
 #include "pp/msgs/sample.hpp"
 #include "pp/dds/waitset.hpp"
 #include "pp/msgs/types.hpp"
@@ -216,4 +217,47 @@ TEST(CameraEncoder, MultiViewCaptureDeliversFreshConsistentViews) {
   EXPECT_FALSE(cap.latest(frames, {UINT64_MAX - 1, UINT64_MAX - 1}, 15 * pp::kNsPerMs));
 }
 
+}  // namespace
+
+namespace {
+// pp_encode over 8-bit images and video frames (feature precompute).
+TEST(PpEncode, ImagesAndVideoThroughThePreprocessing) {
+  auto dir = pp::test::temp_dir();
+  ASSERT_TRUE(cv::imwrite(dir + "/a.png", scene(1)));
+  ASSERT_TRUE(cv::imwrite(dir + "/b.png", scene(7)));
+  {
+    cv::VideoWriter vw(dir + "/clip.avi", cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 30, cv::Size(320, 240));
+    ASSERT_TRUE(vw.isOpened());
+    for (int i = 0; i < 20; ++i) vw.write(scene(i));
+  }
+  const std::string model = shared_golden("dinov2_tiny_sizeinterp");
+  std::string out;
+  ASSERT_EQ(pp::test::run_command(std::string(PP_TEST_PP_ENCODE) + " --model " + model + " --images " + dir +
+                                      "/a.png --images " + dir + "/b.png --out " + dir + "/img.safetensors --threads 1",
+                                  &out),
+            0)
+      << out;
+  pp::engine::SafeTensorsFile img(dir + "/img.safetensors");
+  EXPECT_EQ(img.info("patch_tokens").shape, (pp::engine::Shape{2, 256, 96}));
+  EXPECT_EQ(img.metadata().at("source"), "2 images");
+  pp::engine::Tensor t = img.read("patch_tokens");
+  double diff = 0;  // different images give different tokens
+  for (int64_t i = 0; i < 256 * 96; ++i) diff += std::fabs(t.data()[i] - t.data()[256 * 96 + i]);
+  EXPECT_GT(diff, 1.0);
+  out.clear();
+  ASSERT_EQ(pp::test::run_command(std::string(PP_TEST_PP_ENCODE) + " --model " + model + " --video " + dir +
+                                      "/clip.avi --every 5 --out " + dir + "/vid.safetensors --threads 1",
+                                  &out),
+            0)
+      << out;
+  pp::engine::SafeTensorsFile vid(dir + "/vid.safetensors");
+  EXPECT_EQ(vid.info("cls_token").shape, (pp::engine::Shape{4, 96}));
+  out.clear();
+  EXPECT_EQ(pp::test::run_command(std::string(PP_TEST_PP_ENCODE) + " --model " + model + " --images " + dir +
+                                      "/missing.png --out " + dir + "/x.safetensors",
+                                  &out),
+            2);
+  EXPECT_NE(out.find("missing.png: cannot read image"), std::string::npos) << out;
+  std::filesystem::remove_all(dir);
+}
 }  // namespace

@@ -17,4 +17,4 @@ add_executable(pp_bench_encoder bench/encoder_bench.cpp)
 target_link_libraries(pp_bench_encoder PRIVATE pp::models pp::engine pp::util pp::warnings)
 
 add_executable(pp_encode encode/pp_encode.cpp)
-target_link_libraries(pp_encode PRIVATE pp::models pp::engine pp::util pp::warnings)
+target_link_libraries(pp_encode PRIVATE pp::models pp::vision pp::engine pp::opencv pp::util pp::warnings)
