@@ -257,3 +257,43 @@ TEST(PpEncode, WritesTokensThatMatchTheGoldenCase) {
   fs::remove_all(dir);
 }
 }  // namespace
+
+#include "alloc_counter.hpp"
+#include "pp/vision/preprocess.hpp"
+
+namespace {
+// The per-frame path allocates nothing after warm-up: preprocessing two
+// camera images and a batched forward pass, on 2 threads and on 1 (every
+// thread of the process counted, OpenBLAS and the OpenMP runtime included).
+void expect_no_allocations(int threads) {
+  auto backend = pp::engine::make_cpu_backend(threads);
+  pp::models::Dinov2Options opt;
+  opt.max_batch = 2;
+  pp::models::Dinov2 model(golden_dir() + "/dinov2_tiny_reg4", opt, *backend);
+  pp::vision::Preprocessor pre(pp::vision::PreprocessConfig::dinov2_default());
+  std::vector<uint8_t> image(480 * 640 * 3, 77);
+  std::vector<float> pixels(2 * 3 * 224 * 224);
+  auto frame = [&] {
+    pre.run(image.data(), 480, 640, pp::vision::ChannelOrder::kBGR, pixels.data());
+    pre.run(image.data(), 480, 640, pp::vision::ChannelOrder::kBGR, pixels.data() + 3 * 224 * 224);
+    return model.forward(pixels.data(), 2, 224, 224).patch_tokens[0];
+  };
+  for (int i = 0; i < 3; ++i) frame();  // warm-up: thread pools, BLAS buffers, resampler tables
+  pp::test::AllocCounter::start();
+  float sink = 0;
+  for (int i = 0; i < 20; ++i) sink += frame();
+  const uint64_t allocations = pp::test::AllocCounter::stop();
+  EXPECT_EQ(allocations, 0u) << "heap allocations in 20 frames after warm-up, " << threads << " thread(s)";
+  EXPECT_TRUE(std::isfinite(sink));
+}
+
+TEST(Allocation, PerFramePathAllocatesNothingAfterWarmUp) {
+  expect_no_allocations(2);
+  expect_no_allocations(1);
+  // The counter does count.
+  pp::test::AllocCounter::start();
+  std::vector<int> v(100);
+  const uint64_t n = pp::test::AllocCounter::stop();
+  EXPECT_GE(n + static_cast<uint64_t>(v[0]), 1u);
+}
+}  // namespace

@@ -1,6 +1,6 @@
 // CPU implementation of the backend seam: OpenBLAS sgemm (its OpenMP build,
-// sharing our thread pool) for linear layers, Eigen for the small per-head
-// products of attention, OpenMP loops and Eigen array code for the rest.
+// single-threaded inside our OpenMP parallel regions) for every product,
+// Eigen array code (vectorised erf/exp/tanh) and OpenMP loops for the rest.
 
 #include <cblas.h>
 #include <omp.h>
@@ -19,9 +19,6 @@ namespace pp::engine {
 
 namespace {
 
-using RowMat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-using MapC = Eigen::Map<const RowMat, Eigen::Unaligned, Eigen::OuterStride<>>;
-using Map = Eigen::Map<RowMat, Eigen::Unaligned, Eigen::OuterStride<>>;
 using ArrMap = Eigen::Map<Eigen::ArrayXf>;
 
 // In-place activation of n contiguous values with Eigen's vectorised erf,
@@ -43,11 +40,27 @@ void activate_span(float* p, int64_t n, Activation act) {
 class CpuBackend final : public Backend {
  public:
   explicit CpuBackend(int threads) : threads_(threads > 0 ? threads : omp_get_num_procs()) {
+    // OpenBLAS always runs single-threaded: we parallelise around it (its
+    // threaded GEMM mallocs per call). openblas_set_num_threads also sets the
+    // OpenMP thread count, so ours is set after it.
+    openblas_set_num_threads(1);
     omp_set_num_threads(threads_);
-    openblas_set_num_threads(threads_);
     Eigen::setNbThreads(threads_);
   }
   const char* name() const noexcept override { return "cpu"; }
+
+  // Runs fn(i) for i in [0, n) on our threads. With one thread no OpenMP
+  // region is entered at all: libgomp allocates a team for every region of
+  // one thread, which would break the no-allocation guarantee.
+  template <class F>
+  void parallel_for(int64_t n, F&& fn) const {
+    if (threads_ == 1 || n == 1) {
+      for (int64_t i = 0; i < n; ++i) fn(i);
+      return;
+    }
+#pragma omp parallel for schedule(static)
+    for (int64_t i = 0; i < n; ++i) fn(i);
+  }
   int threads() const noexcept override { return threads_; }
 
   void reserve_attention(int64_t max_batch, int64_t max_heads, int64_t max_tokens) override {
@@ -63,25 +76,43 @@ class CpuBackend final : public Backend {
 
   void linear(const float* x, int64_t M, int64_t K, int64_t ldx, const float* W, const float* b, int64_t N, float* y,
               int64_t ldy, Activation act) override {
-    // y = x W^T: OpenBLAS sgemm reaches ~140 GFLOPS per core here against
-    // Eigen's ~85 on these shapes, and draws its buffers from a pool reserved
-    // at start-up rather than allocating per call.
-    cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasTrans, static_cast<blasint>(M), static_cast<blasint>(N),
-                static_cast<blasint>(K), 1.0f, x, static_cast<blasint>(ldx), W, static_cast<blasint>(K), 0.0f, y,
-                static_cast<blasint>(ldy));
+    // y = x W^T with OpenBLAS sgemm (~140 GFLOPS per core here against
+    // Eigen's ~85 on these shapes). We split the output columns (= weight
+    // rows) across our OpenMP threads and each runs sgemm single-threaded
+    // (OpenBLAS does inside a parallel region): OpenBLAS's own threading
+    // mallocs a job table on every call, its single-threaded path only uses
+    // the buffer pool it reserves at start-up. Same speed (measured 250-280
+    // GFLOPS on 2 threads for the ViT-S shapes either way).
+    // Inside our parallel region OpenBLAS runs single-threaded; outside it
+    // would use omp_get_max_threads() threads, so every call is made from
+    // within a region: split the columns when wide enough, else the rows.
+    auto gemm = [&](int64_t m0, int64_t m1, int64_t n0, int64_t n1) {
+      if (m1 <= m0 || n1 <= n0) return;
+      cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasTrans, static_cast<blasint>(m1 - m0), static_cast<blasint>(n1 - n0),
+                  static_cast<blasint>(K), 1.0f, x + m0 * ldx, static_cast<blasint>(ldx), W + n0 * K,
+                  static_cast<blasint>(K), 0.0f, y + m0 * ldy + n0, static_cast<blasint>(ldy));
+    };
+    const int64_t T = threads_;
+    if (T == 1) {
+      gemm(0, M, 0, N);
+    } else if (N >= 64 * T) {
+      const int64_t step = ((N + T - 1) / T + 15) / 16 * 16;
+      parallel_for(T, [&](int64_t t) { gemm(0, M, t * step, std::min(N, (t + 1) * step)); });
+    } else {
+      const int64_t step = (M + T - 1) / T;
+      parallel_for(T, [&](int64_t t) { gemm(t * step, std::min(M, (t + 1) * step), 0, N); });
+    }
     if (b == nullptr && act == Activation::kNone) return;
-#pragma omp parallel for schedule(static)
-    for (int64_t i = 0; i < M; ++i) {
+    parallel_for(M, [&](int64_t i) {
       float* row = y + i * ldy;
       if (b != nullptr) ArrMap(row, N) += Eigen::Map<const Eigen::ArrayXf>(b, N);
       activate_span(row, N, act);
-    }
+    });
   }
 
   void layernorm(const float* x, int64_t M, int64_t D, int64_t ldx, const float* gamma, const float* beta, float eps,
                  float* y, int64_t ldy) override {
-#pragma omp parallel for schedule(static)
-    for (int64_t i = 0; i < M; ++i) {
+    parallel_for(M, [&](int64_t i) {
       const float* r = x + i * ldx;
       // Two passes in double: mean, then variance (biased), as torch.
       double mean = 0.0;
@@ -97,30 +128,29 @@ class CpuBackend final : public Backend {
       const float m = static_cast<float>(mean);
       float* o = y + i * ldy;
       for (int64_t j = 0; j < D; ++j) o[j] = (r[j] - m) * inv * gamma[j] + beta[j];
-    }
+    });
   }
 
   void activate(float* x, int64_t n, Activation act) override {
     const int64_t chunk = 4096;
-#pragma omp parallel for schedule(static)
-    for (int64_t i = 0; i < n; i += chunk) activate_span(x + i, std::min(chunk, n - i), act);
+    parallel_for((n + chunk - 1) / chunk, [&](int64_t c) {
+      activate_span(x + c * chunk, std::min(chunk, n - c * chunk), act);
+    });
   }
 
   void swiglu(const float* x, int64_t M, int64_t H, int64_t ldx, float* y, int64_t ldy) override {
-#pragma omp parallel for schedule(static)
-    for (int64_t i = 0; i < M; ++i) {
+    parallel_for(M, [&](int64_t i) {
       const float* a = x + i * ldx;
       const float* g = a + H;
       float* o = y + i * ldy;
       Eigen::Map<const Eigen::ArrayXf> av(a, H), gv(g, H);
       ArrMap(o, H) = av / (1.0f + (-av).exp()) * gv;
-    }
+    });
   }
 
   void add_scaled(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy,
                   const float* scale) override {
-#pragma omp parallel for schedule(static)
-    for (int64_t i = 0; i < M; ++i) {
+    parallel_for(M, [&](int64_t i) {
       float* xr = x + i * ldx;
       const float* yr = y + i * ldy;
       if (scale != nullptr) {
@@ -128,7 +158,7 @@ class CpuBackend final : public Backend {
       } else {
         for (int64_t j = 0; j < D; ++j) xr[j] += yr[j];
       }
-    }
+    });
   }
 
   void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v, int64_t ldv, int64_t B,
@@ -138,18 +168,18 @@ class CpuBackend final : public Backend {
       throw Error("cpu attention: " + std::to_string(Tq) + "x" + std::to_string(Tk) +
                   " scores exceed the reserved scratch; call reserve_attention at load");
     }
-    // Eigen inside would oversubscribe: parallelise over (batch, head) only.
-    const int saved = Eigen::nbThreads();
-    Eigen::setNbThreads(1);
-#pragma omp parallel for schedule(dynamic)
-    for (int64_t bh = 0; bh < B * heads; ++bh) {
+    // Parallel over (batch, head) pairs; everything inside is single-threaded.
+    parallel_for(B * heads, [&](int64_t bh) {
       const int64_t b = bh / heads, h = bh % heads;
       float* S = scratch_.data() + static_cast<size_t>(omp_get_thread_num()) * scratch_per_thread_;
-      MapC Q(q + b * Tq * ldq + h * hd, Tq, hd, Eigen::OuterStride<>(ldq));
-      MapC Km(k + b * Tk * ldk + h * hd, Tk, hd, Eigen::OuterStride<>(ldk));
-      MapC V(v + b * Tk * ldv + h * hd, Tk, hd, Eigen::OuterStride<>(ldv));
-      Map Sm(S, Tq, Tk, Eigen::OuterStride<>(Tk));
-      Sm.noalias() = (Q * Km.transpose()) * scale;
+      // Per-head products with single-threaded sgemm (we are inside our
+      // parallel region): no allocation, unlike Eigen's blocked product.
+      const float* Q = q + b * Tq * ldq + h * hd;
+      const float* Km = k + b * Tk * ldk + h * hd;
+      const float* V = v + b * Tk * ldv + h * hd;
+      cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasTrans, static_cast<blasint>(Tq), static_cast<blasint>(Tk),
+                  static_cast<blasint>(hd), scale, Q, static_cast<blasint>(ldq), Km, static_cast<blasint>(ldk), 0.0f,
+                  S, static_cast<blasint>(Tk));
       for (int64_t i = 0; i < Tq; ++i) {
         float* row = S + i * Tk;
         if (mask.kind != AttentionMask::Kind::kNone) {
@@ -161,19 +191,19 @@ class CpuBackend final : public Backend {
         r = (r - r.maxCoeff()).exp();
         r *= 1.0f / r.sum();
       }
-      Map O(out + b * Tq * ldo + h * hd, Tq, hd, Eigen::OuterStride<>(ldo));
-      O.noalias() = Sm * V;
-    }
-    Eigen::setNbThreads(saved);
+      cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, static_cast<blasint>(Tq), static_cast<blasint>(hd),
+                  static_cast<blasint>(Tk), 1.0f, S, static_cast<blasint>(Tk), V, static_cast<blasint>(ldv), 0.0f,
+                  out + b * Tq * ldo + h * hd, static_cast<blasint>(ldo));
+    });
   }
 
   void patch_embed(const float* pixels, int64_t B, int64_t C, int64_t H, int64_t W, int64_t p, const float* weight,
                    const float* bias, int64_t D, float* scratch, float* out) override {
     const int64_t gh = H / p, gw = W / p, K = C * p * p;
     // im2col: one row of C*p*p per patch, in the weight's (c, ky, kx) order.
-#pragma omp parallel for collapse(2) schedule(static)
-    for (int64_t b = 0; b < B; ++b) {
-      for (int64_t py = 0; py < gh; ++py) {
+    parallel_for(B * gh, [&](int64_t bpy) {
+      const int64_t b = bpy / gh, py = bpy % gh;
+      {
         for (int64_t px = 0; px < gw; ++px) {
           float* row = scratch + ((b * gh + py) * gw + px) * K;
           for (int64_t c = 0; c < C; ++c) {
@@ -184,7 +214,7 @@ class CpuBackend final : public Backend {
           }
         }
       }
-    }
+    });
     linear(scratch, B * gh * gw, K, K, weight, bias, D, out, D, Activation::kNone);
   }
 

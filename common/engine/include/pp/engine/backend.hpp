@@ -84,7 +84,10 @@ class Backend {
                            const float* weight, const float* bias, int64_t D, float* scratch, float* out) = 0;
 };
 
-/// The CPU backend (Eigen GEMM, OpenMP). `threads` <= 0: one per core.
+/// The CPU backend (OpenBLAS sgemm, Eigen array code, OpenMP). `threads`
+/// <= 0: one per core. It sets the process's OpenMP thread count (and keeps
+/// OpenBLAS single-threaded inside it). After warm-up its operators allocate
+/// nothing, on one thread or several (tests/test_engine.cpp, Allocation).
 std::unique_ptr<Backend> make_cpu_backend(int threads = 0);
 
 }  // namespace pp::engine

@@ -1,0 +1,68 @@
+// See alloc_counter.hpp. Counts heap allocations made by any thread while
+// counting is switched on: the executable's malloc family interposes the C
+// library's for every shared library (OpenBLAS, libgomp, libstdc++, ...),
+// so allocations inside them are seen too. Pass-through otherwise.
+
+#include "alloc_counter.hpp"
+
+#include <atomic>
+#include <cerrno>
+#include <cstddef>
+
+extern "C" {
+void* __libc_malloc(size_t);
+void* __libc_calloc(size_t, size_t);
+void* __libc_realloc(void*, size_t);
+void* __libc_memalign(size_t, size_t);
+void __libc_free(void*);
+}
+
+namespace {
+std::atomic<bool> g_on{false};
+std::atomic<uint64_t> g_count{0};
+inline void note() {
+  if (g_on.load(std::memory_order_relaxed)) g_count.fetch_add(1, std::memory_order_relaxed);
+}
+}  // namespace
+
+extern "C" {
+void* malloc(size_t n) {
+  note();
+  return __libc_malloc(n);
+}
+void* calloc(size_t a, size_t b) {
+  note();
+  return __libc_calloc(a, b);
+}
+void* realloc(void* p, size_t n) {
+  note();
+  return __libc_realloc(p, n);
+}
+void free(void* p) { __libc_free(p); }
+void* memalign(size_t align, size_t n) {
+  note();
+  return __libc_memalign(align, n);
+}
+void* aligned_alloc(size_t align, size_t n) {
+  note();
+  return __libc_memalign(align, n);
+}
+int posix_memalign(void** out, size_t align, size_t n) {
+  note();
+  void* p = __libc_memalign(align, n);
+  if (p == nullptr) return ENOMEM;
+  *out = p;
+  return 0;
+}
+}
+
+namespace pp::test {
+void AllocCounter::start() noexcept {
+  g_count = 0;
+  g_on = true;
+}
+uint64_t AllocCounter::stop() noexcept {
+  g_on = false;
+  return g_count.load();
+}
+}  // namespace pp::test
