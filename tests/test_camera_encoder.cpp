@@ -261,3 +261,73 @@ TEST(PpEncode, ImagesAndVideoThroughThePreprocessing) {
   std::filesystem::remove_all(dir);
 }
 }  // namespace
+
+namespace {
+// Frames the encoder cannot use (a remote camera sending another size than
+// configured, with preprocessing that does not resize) are dropped and
+// reported; the service keeps running and publishes again once frames fit.
+TEST(CameraEncoder, UnusableFramesAreDroppedReportedAndTheServiceGoesOn) {
+  auto opts = pp::test::isolated();
+  auto dir = pp::test::temp_dir();
+  const std::string cfg = write_config(dir, opts, R"(
+cameras { id: "remote0" kind: DDS width: 224 height: 224 }
+encoder { model_dir: ")" + shared_golden("dinov2_tiny_sizeinterp") + R"(" threads: 1
+  preprocessing { shortest_edge: 0 crop_height: 224 crop_width: 224 } }
+rate_hz: 20
+status_period_s: 0.3
+)");
+  pp::dds::Participant p(opts);
+  pp::dds::Reader<pp_msg_PatchFeatures> features(p);
+  pp::dds::Reader<pp_msg_ServiceStatus> status(p);
+  pp::dds::Writer<pp_msg_CameraFrame> frames(p);
+  pp::dds::WaitSet ws(p);
+  int got = 0;
+  std::string degraded;
+  uint64_t dropped = 0;
+  ws.on_data(features, [&] { got += static_cast<int>(features.take_each([](const pp_msg_PatchFeatures&, const dds_sample_info_t&) {})); });
+  ws.on_data(status, [&] {
+    status.take_each([&](const pp_msg_ServiceStatus& s, const dds_sample_info_t&) {
+      if (s.state == pp_msg_SERVICE_STATE_DEGRADED) degraded = s.message;
+      for (uint32_t i = 0; i < s.counters._length; ++i) {
+        if (std::string(s.counters._buffer[i].name) == "frame_sets_dropped") dropped = s.counters._buffer[i].value;
+      }
+    });
+  });
+  pp::ChildProcess svc({PP_TEST_CAMERA_ENCODER, "--config", cfg}, dir + "/log.txt");
+  ASSERT_TRUE(frames.wait_for_readers(1, 20 * pp::kNsPerS));
+  auto send = [&](int w, int h, uint64_t seq) {
+    std::vector<uint8_t> px(static_cast<size_t>(w * h * 3), 90);
+    pp_msg_CameraFrame f{};
+    pp::msgs::set_header(f.header, "camera-host", seq, pp::wall_ns());
+    pp::msgs::set_string(f.camera_id, "remote0");
+    f.capture_ns = pp::wall_ns();
+    f.width = static_cast<uint32_t>(w);
+    f.height = static_cast<uint32_t>(h);
+    f.encoding = pp_msg_IMAGE_ENCODING_RAW_RGB8;
+    pp::msgs::borrow(f.data, px.data(), px.size());
+    frames.write(f);
+  };
+  uint64_t seq = 0;
+  // 100x100 frames: smaller than the 224 crop without a resize.
+  const int64_t t1 = pp::mono_ns() + 15 * pp::kNsPerS;
+  while ((dropped == 0 || degraded.empty()) && pp::mono_ns() < t1) {
+    send(100, 100, ++seq);
+    pp::test::dispatch_until(ws, [] { return false; }, 50 * pp::kNsPerMs);
+  }
+  EXPECT_GE(dropped, 1u);
+  EXPECT_NE(degraded.find("camera remote0: 100x100 frame preprocesses to another size"), std::string::npos) << degraded;
+  EXPECT_EQ(got, 0);
+  EXPECT_TRUE(svc.running()) << "the service must survive unusable frames";
+  // Frames of the configured size: features again.
+  const int64_t t2 = pp::mono_ns() + 15 * pp::kNsPerS;
+  while (got < 2 && pp::mono_ns() < t2) {
+    send(224, 224, ++seq);
+    pp::test::dispatch_until(ws, [] { return false; }, 50 * pp::kNsPerMs);
+  }
+  EXPECT_GE(got, 2);
+  svc.signal(SIGTERM);
+  ASSERT_TRUE(svc.wait_for(10000));
+  EXPECT_EQ(svc.exit_code(), 0);
+  std::filesystem::remove_all(dir);
+}
+}  // namespace

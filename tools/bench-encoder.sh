@@ -18,7 +18,7 @@ cmake --build build-bench -j"$(nproc)" --target pp_bench_encoder >/dev/null
 # OpenBLAS builds; they force AVX2 kernels. Both sides run without them (the
 # parity tests pass either way with Debian 12's OpenBLAS 0.3.21); ours is also
 # shown with them, as the tests and CI run.
-echo "== ours (pp_bench_encoder: OpenBLAS sgemm (OpenMP build) + Eigen attention, float32), OPENBLAS_* unset"
+echo "== ours (pp_bench_encoder: single-threaded OpenBLAS sgemm inside our OpenMP regions, float32), OPENBLAS_* unset"
 env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE build-bench/tools/pp_bench_encoder --iters "$ITERS"
 echo "== ours with the environment as set here (OPENBLAS_CORETYPE=${OPENBLAS_CORETYPE:-unset})"
 build-bench/tools/pp_bench_encoder --iters "$ITERS" --models vits

@@ -85,7 +85,8 @@ struct EncoderService::Impl {
   // statistics
   LatencyWindow lat_preprocess{1024}, lat_encode{1024}, lat_capture_to_publish{1024};
   RateMeter rate_out;
-  uint64_t published = 0, write_failures = 0, skew_waits = 0, status_seq = 0;
+  uint64_t published = 0, write_failures = 0, skew_waits = 0, bad_frames = 0, status_seq = 0;
+  std::string last_problem;
   int64_t start_ns = wall_ns();
 };
 
@@ -101,8 +102,37 @@ EncoderService::EncoderService(const config::CameraEncoderConfig& cfg) : impl_(s
 
   // Preprocessing: the model folder's preprocessor_config.json, else DINOv2's.
   const std::string pp_json = enc.model_dir() + "/preprocessor_config.json";
-  vision::PreprocessConfig pc = std::filesystem::exists(pp_json) ? vision::PreprocessConfig::from_hf(pp_json)
-                                                                  : vision::PreprocessConfig::dinov2_default();
+  vision::PreprocessConfig pc;
+  if (std::filesystem::exists(pp_json)) {
+    pc = vision::PreprocessConfig::from_hf(pp_json);
+  } else {
+    const auto& pr = enc.preprocessing();
+    if (pr.resize_height() > 0 || pr.resize_width() > 0) {
+      if (pr.resize_height() == 0 || pr.resize_width() == 0)
+        throw ConfigError("encoder.preprocessing: resize_height and resize_width go together, got " +
+                          std::to_string(pr.resize_height()) + " and " + std::to_string(pr.resize_width()));
+      pc.resize = vision::PreprocessConfig::Resize::kFixed;
+      pc.resize_h = pr.resize_height();
+      pc.resize_w = pr.resize_width();
+    } else if (pr.shortest_edge() > 0) {
+      pc.shortest_edge = pr.shortest_edge();
+    } else {
+      pc.resize = vision::PreprocessConfig::Resize::kNone;
+    }
+    pc.center_crop = pr.crop_height() > 0 && pr.crop_width() > 0;
+    pc.crop_h = pr.crop_height();
+    pc.crop_w = pr.crop_width();
+    pc.antialias = pr.antialias();
+    for (const auto* list : {&pr.mean(), &pr.std()}) {
+      if (!list->empty() && list->size() != 3)
+        throw ConfigError("encoder.preprocessing: mean and std take 3 values each, got " + std::to_string(list->size()));
+    }
+    for (int k = 0; k < 3 && pr.mean_size() == 3; ++k) pc.mean[k] = pr.mean(k);
+    for (int k = 0; k < 3 && pr.std_size() == 3; ++k) {
+      if (pr.std(k) <= 0) throw ConfigError("encoder.preprocessing.std: expected values > 0");
+      pc.std[k] = pr.std(k);
+    }
+  }
   m.preprocess = std::make_unique<vision::Preprocessor>(pc);
   if (cfg.cameras_size() < 1) throw ConfigError("cameras: expected at least one camera");
   const auto out0 = pc.output_size(cfg.cameras(0).height(), cfg.cameras(0).width());
@@ -214,7 +244,31 @@ int EncoderService::run() {
       timespec nap{0, 2'000'000};  // frames arrive every few ms: re-check soon
       nanosleep(&nap, nullptr);
     }
-    if (!got) {
+    // A frame that cannot be used (wrong size or channel count, a camera
+    // that changed its resolution) is dropped and counted; the service keeps
+    // publishing what it can and reports why in ServiceStatus.
+    std::string bad_frame;
+    if (got) {
+      for (size_t v = 0; v < V && bad_frame.empty(); ++v) {
+        const Frame& f = m.frames[v];
+        m.last_seq[v] = f.seq;
+        if (f.width <= 0 || f.height <= 0 || f.pixels.size() != static_cast<size_t>(f.width * f.height * 3)) {
+          bad_frame = "camera " + m.capture->view_id(v) + ": frame of " + std::to_string(f.pixels.size()) +
+                      " bytes for " + std::to_string(f.width) + "x" + std::to_string(f.height) + "x3";
+        } else if (m.preprocess->config().output_size(f.height, f.width) != std::make_pair(m.image_h, m.image_w) ||
+                   m.preprocess->config().resized_size(f.height, f.width).first < m.image_h ||
+                   m.preprocess->config().resized_size(f.height, f.width).second < m.image_w) {
+          bad_frame = "camera " + m.capture->view_id(v) + ": " + std::to_string(f.width) + "x" +
+                      std::to_string(f.height) + " frame preprocesses to another size than the configured " +
+                      std::to_string(m.image_w) + "x" + std::to_string(m.image_h) + " input";
+        }
+      }
+    }
+    if (!bad_frame.empty()) {
+      ++m.bad_frames;
+      m.last_problem = bad_frame;
+      if (warn_limit.admit(mono_ns())) spdlog::warn("dropping frame set: {} ({} so far)", bad_frame, m.bad_frames);
+    } else if (!got) {
       ++m.skew_waits;
     } else {
       const int64_t t_pre = mono_ns();
@@ -223,7 +277,6 @@ int EncoderService::run() {
         const Frame& f = m.frames[v];
         m.preprocess->run(f.pixels.data(), f.height, f.width, f.order, m.pixels.data() + v * plane);
         m.capture_ns[v] = f.capture_ns;
-        m.last_seq[v] = f.seq;
       }
       const int64_t t_enc = mono_ns();
       const int64_t enc_start_wall = wall_ns();
@@ -309,6 +362,9 @@ int EncoderService::run() {
       counter("features_published", m.published);
       counter("write_failures", m.write_failures);
       counter("ticks_without_fresh_views", m.skew_waits);
+      counter("frame_sets_dropped", m.bad_frames);
+      if (!m.last_problem.empty()) problem = m.last_problem;
+      m.last_problem.clear();  // reported once per window
       for (size_t v = 0; v < V; ++v) {
         auto vc = m.capture->counters(v);
         counter(m.capture->view_id(v) + "_frames", vc.frames);
