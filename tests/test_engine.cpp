@@ -297,3 +297,68 @@ TEST(Allocation, PerFramePathAllocatesNothingAfterWarmUp) {
   EXPECT_GE(n + static_cast<uint64_t>(v[0]), 1u);
 }
 }  // namespace
+
+namespace {
+// Weights sharded as HF does (model.safetensors.index.json + shards) load and
+// compute the same as the single file.
+TEST(Dinov2Load, ShardedWeightsMatchTheSingleFile) {
+  auto dir = pp::test::temp_dir();
+  const std::string src = golden_dir() + "/dinov2_tiny_sizeinterp";
+  SafeTensorsFile full(src + "/model.safetensors");
+  std::vector<Tensor> keep;
+  for (const auto& n : full.names()) keep.push_back(full.read(n));
+  std::vector<std::pair<std::string, const Tensor*>> a, b;
+  std::string index = "{\"metadata\": {}, \"weight_map\": {";
+  size_t i = 0;
+  for (const auto& n : full.names()) {
+    const bool first = n.find("encoder.layer.1.") == std::string::npos;
+    (first ? a : b).emplace_back(n, &keep[i++]);
+    index += std::string(i > 1 ? "," : "") + "\"" + n + "\": \"model-0000" + (first ? "1" : "2") + "-of-00002.safetensors\"";
+  }
+  index += "}}";
+  fs::create_directories(dir + "/m");
+  fs::copy_file(src + "/config.json", dir + "/m/config.json");
+  pp::engine::write_safetensors(dir + "/m/model-00001-of-00002.safetensors", a);
+  pp::engine::write_safetensors(dir + "/m/model-00002-of-00002.safetensors", b);
+  std::ofstream(dir + "/m/model.safetensors.index.json") << index;
+  auto backend = pp::engine::make_cpu_backend(1);
+  SafeTensorsFile io(src + "/io.safetensors");
+  Tensor px = io.read("pixel_values");
+  pp::models::Dinov2 sharded(dir + "/m", {}, *backend);
+  auto o = sharded.forward(px.data(), 1, 224, 224);
+  Tensor expected = io.read("patch_tokens");
+  EXPECT_LT(max_abs_diff(o.patch_tokens, expected.data(), expected.size()), 1e-4);
+  // A shard named in the index but missing is a clear error.
+  fs::remove(dir + "/m/model-00002-of-00002.safetensors");
+  std::string e = error_of([&] { pp::models::Dinov2 m(dir + "/m", {}, *backend); });
+  EXPECT_NE(e.find("shard 'model-00002-of-00002.safetensors'"), std::string::npos) << e;
+  fs::remove_all(dir);
+}
+
+// Non-square inputs: the position embedding is resampled to (rows, cols) in
+// both variants, and the variants differ.
+TEST(Dinov2Golden, NonSquareInputBothInterpolations) {
+  const std::string src = golden_dir() + "/dinov2_tiny_hubinterp";
+  auto backend = pp::engine::make_cpu_backend(1);
+  std::vector<float> px(3 * 168 * 252);
+  for (size_t i = 0; i < px.size(); ++i) px[i] = static_cast<float>(std::sin(0.01 * static_cast<double>(i)));
+  std::vector<float> first;
+  for (auto interp : {pp::models::PosEmbedInterpolation::kSize, pp::models::PosEmbedInterpolation::kOffset}) {
+    pp::models::Dinov2Options opt;
+    opt.interpolation = interp;
+    opt.image_h = 168;
+    opt.image_w = 252;
+    pp::models::Dinov2 m(src, opt, *backend);
+    auto o = m.forward(px.data(), 1, 168, 252);
+    EXPECT_EQ(o.grid_h, 12);
+    EXPECT_EQ(o.grid_w, 18);
+    EXPECT_EQ(o.patches, 12 * 18);
+    for (int64_t k = 0; k < o.patches * o.dim; ++k) ASSERT_TRUE(std::isfinite(o.patch_tokens[k]));
+    if (first.empty()) {
+      first.assign(o.patch_tokens, o.patch_tokens + o.patches * o.dim);
+    } else {
+      EXPECT_GT(max_abs_diff(first.data(), o.patch_tokens, o.patches * o.dim), 1e-4) << "size and offset should differ";
+    }
+  }
+}
+}  // namespace

@@ -211,18 +211,15 @@ const float* Dinov2::position_embedding(int64_t gh, int64_t gw) {
       for (int64_t d = 0; d < D; ++d) planes[static_cast<size_t>(d * G * G + t)] = patch_pos[t * D + d];
     }
     engine::ResampleSpec spec;
-    int64_t rows = gh, cols = gw;
+    const int64_t rows = gh, cols = gw;
     if (options_.interpolation == PosEmbedInterpolation::kSize) {
       spec = engine::resample_to_size(gh, gw, antialias_);
     } else {
-      // The original hub code (dinov2/models/vision_transformer.py) passes
-      // scale_factor = ((w0 + 0.1) / M, (h0 + 0.1) / M) for dims (2, 3) and
-      // flattens the result as is: the first resampled axis follows the width.
-      // Reproduced exactly; identical to the natural order for square inputs.
-      spec = engine::resample_by_factor(G, G, (static_cast<double>(gw) + 0.1) / static_cast<double>(G),
-                                        (static_cast<double>(gh) + 0.1) / static_cast<double>(G), antialias_);
-      rows = gw;
-      cols = gh;
+      // The original hub code (dinov2/models/vision_transformer.py) unpacks
+      // `B, nc, w, h = x.shape`, so its "w0" is the row count: scale_factor
+      // = ((rows + 0.1) / M, (cols + 0.1) / M) for dims (2, 3).
+      spec = engine::resample_by_factor(G, G, (static_cast<double>(gh) + 0.1) / static_cast<double>(G),
+                                        (static_cast<double>(gw) + 0.1) / static_cast<double>(G), antialias_);
     }
     if (spec.out_h != rows || spec.out_w != cols) {
       throw Error("Dinov2: position embedding resampled to " + std::to_string(spec.out_h) + "x" +

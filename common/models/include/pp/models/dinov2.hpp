@@ -27,7 +27,7 @@ namespace pp::models {
 /// How the 37x37 trained position grid is resampled to the input's grid.
 enum class PosEmbedInterpolation {
   kSize,    ///< current HF: interpolate(size=(h, w)), bicubic
-  kOffset,  ///< original torch-hub models: interpolate(scale_factor=((w+0.1)/M, (h+0.1)/M)), bicubic
+  kOffset,  ///< original torch-hub models: interpolate(scale_factor=((rows+0.1)/M, (cols+0.1)/M)), bicubic
 };
 
 struct Dinov2Config {
