@@ -315,7 +315,7 @@ status_period_s: 0.3
     pp::test::dispatch_until(ws, [] { return false; }, 50 * pp::kNsPerMs);
   }
   EXPECT_GE(dropped, 1u);
-  EXPECT_NE(degraded.find("camera remote0: 100x100 frame preprocesses to another size"), std::string::npos) << degraded;
+  EXPECT_NE(degraded.find("camera remote0: 100x100 frame resizes to 100x100, smaller than the 224x224 crop"), std::string::npos) << degraded;
   EXPECT_EQ(got, 0);
   EXPECT_TRUE(svc.running()) << "the service must survive unusable frames";
   // Frames of the configured size: features again.

@@ -107,7 +107,7 @@ int main(int argc, char** argv) {
         pre.run(c.data, c.rows, c.cols, pp::vision::ChannelOrder::kBGR, px.data() + static_cast<int64_t>(i) * plane);
       }
     }
-    // Tensors are encoded in chunks of up to 8 to bound memory.
+    // Encoded in batches of up to 8 (activation buffers sized for 8).
     const int64_t B = px.dim(0), chunk = std::min<int64_t>(B, 8);
     opt.max_batch = chunk;
     opt.image_h = px.dim(2);
@@ -157,5 +157,8 @@ int main(int argc, char** argv) {
   } catch (const pp::Error& e) {
     std::fprintf(stderr, "pp_encode: %s\n", e.what());
     return 2;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "pp_encode: unexpected error: %s\n", e.what());
+    return 3;
   }
 }

@@ -58,7 +58,9 @@ class CpuBackend final : public Backend {
       for (int64_t i = 0; i < n; ++i) fn(i);
       return;
     }
-#pragma omp parallel for schedule(static)
+    // The team is sized explicitly: the OpenMP default is per calling
+    // thread, and the attention scratch has threads_ slots.
+#pragma omp parallel for schedule(static) num_threads(threads_)
     for (int64_t i = 0; i < n; ++i) fn(i);
   }
   int threads() const noexcept override { return threads_; }
@@ -164,6 +166,7 @@ class CpuBackend final : public Backend {
   void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v, int64_t ldv, int64_t B,
                  int64_t Tq, int64_t Tk, int64_t heads, int64_t hd, float scale, const AttentionMask& mask, float* out,
                  int64_t ldo) override {
+    if (omp_in_parallel()) throw Error("cpu attention: called inside an OpenMP parallel region (one caller at a time)");
     if (static_cast<size_t>(Tq * Tk) > scratch_per_thread_) {
       throw Error("cpu attention: " + std::to_string(Tq) + "x" + std::to_string(Tk) +
                   " scores exceed the reserved scratch; call reserve_attention at load");
@@ -171,7 +174,9 @@ class CpuBackend final : public Backend {
     // Parallel over (batch, head) pairs; everything inside is single-threaded.
     parallel_for(B * heads, [&](int64_t bh) {
       const int64_t b = bh / heads, h = bh % heads;
-      float* S = scratch_.data() + static_cast<size_t>(omp_get_thread_num()) * scratch_per_thread_;
+      // Slot of this thread: 0 outside a region, else < threads_ (team size).
+      const int tid = omp_get_level() <= 1 ? omp_get_thread_num() : 0;
+      float* S = scratch_.data() + static_cast<size_t>(std::min(tid, threads_ - 1)) * scratch_per_thread_;
       // Per-head products with single-threaded sgemm (we are inside our
       // parallel region): no allocation, unlike Eigen's blocked product.
       const float* Q = q + b * Tq * ldq + h * hd;

@@ -92,7 +92,7 @@ AxisWeights aa_weights(int64_t in, int64_t out, float scale) {
 }  // namespace
 
 struct BicubicResampler::Impl {
-  int64_t ih, iw, oh, ow;
+  int64_t ih, iw, oh, ow, max_channels;
   bool aa;
   PlainAxis py, px;    // plain
   AxisWeights ay, ax;  // antialiased
@@ -173,6 +173,7 @@ BicubicResampler::BicubicResampler(int64_t in_h, int64_t in_w, const ResampleSpe
   m.oh = spec.out_h;
   m.ow = spec.out_w;
   m.aa = spec.antialias;
+  m.max_channels = max_channels;
   const float sh = axis_scale(in_h, spec.out_h, spec.scale_h);
   const float sw = axis_scale(in_w, spec.out_w, spec.scale_w);
   if (m.aa) {
@@ -195,6 +196,9 @@ int64_t BicubicResampler::out_w() const noexcept { return impl_->ow; }
 
 void BicubicResampler::run(const float* src, int64_t channels, float* dst) {
   Impl& m = *impl_;
+  if (m.aa && static_cast<size_t>(channels * m.ih * m.ow) > m.tmp.size()) {
+    throw Error("bicubic resample: " + std::to_string(channels) + " planes, more than the resampler was built for");
+  }
   if (m.ih == m.oh && m.iw == m.ow && !m.aa) {
     // PyTorch copies when the size does not change.
     std::memcpy(dst, src, static_cast<size_t>(channels * m.ih * m.iw) * sizeof(float));

@@ -157,7 +157,12 @@ SafeTensorsFile::SafeTensorsFile(const std::string& path) : path_(path) {
         throw Error(where + ": data_offsets [" + std::to_string(info.begin) + ", " + std::to_string(info.end) +
                     "] outside the data section of " + std::to_string(data_size_) + " bytes (truncated file?)");
       }
-      const uint64_t expect = static_cast<uint64_t>(numel(info.shape)) * dtype_size(info.dtype);
+      uint64_t expect = dtype_size(info.dtype);
+      for (int64_t d : info.shape) {
+        if (__builtin_mul_overflow(expect, static_cast<uint64_t>(d), &expect)) {
+          throw Error(where + ": shape " + to_string(info.shape) + " overflows 64-bit byte counts");
+        }
+      }
       if (info.end - info.begin != expect) {
         throw Error(where + ": " + std::to_string(info.end - info.begin) + " bytes stored, expected " +
                     std::to_string(expect) + " for shape " + to_string(info.shape) + " of " + to_string(info.dtype));
@@ -225,7 +230,7 @@ Tensor SafeTensorsFile::read(const std::string& name, const Shape& expected) con
       }
       break;
     default:
-      throw Error(path_ + ": tensor '" + name + "': expected a floating-point dtype (F32, F16, BF16), got " +
+      throw Error(path_ + ": tensor '" + name + "': expected a floating-point dtype (F32, F16, BF16, F64), got " +
                   to_string(ti.dtype));
   }
   return t;

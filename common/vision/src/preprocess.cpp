@@ -18,6 +18,8 @@ PreprocessConfig PreprocessConfig::from_hf(const std::string& path) {
   if (c.resize != PreprocessConfig::Resize::kNone) {
     if (j.has("size/shortest_edge")) {
       c.shortest_edge = j.get_int("size/shortest_edge");
+    } else if (j.has("size") && !j.has("size/height")) {
+      c.shortest_edge = j.get_int("size");  // older processors: an integer = shortest edge
     } else if (j.has("size/height") && j.has("size/width")) {
       c.resize = PreprocessConfig::Resize::kFixed;
       c.resize_h = j.get_int("size/height");
@@ -32,8 +34,13 @@ PreprocessConfig PreprocessConfig::from_hf(const std::string& path) {
   }
   c.center_crop = j.get_bool("do_center_crop", false);
   if (c.center_crop) {
-    c.crop_h = j.get_int("crop_size/height", 224);
-    c.crop_w = j.get_int("crop_size/width", 224);
+    if (j.has("crop_size/height") || j.has("crop_size/width")) {
+      c.crop_h = j.get_int("crop_size/height");
+      c.crop_w = j.get_int("crop_size/width");
+    } else {
+      // Older processors give one integer: a square crop (HF get_size_dict).
+      c.crop_h = c.crop_w = j.get_int("crop_size", 224);
+    }
   }
   c.rescale = j.get_bool("do_rescale", true) ? j.get_double("rescale_factor", 1.0 / 255.0) : 1.0;
   c.normalize = j.get_bool("do_normalize", true);

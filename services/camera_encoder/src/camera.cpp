@@ -15,7 +15,12 @@ SyntheticCamera::SyntheticCamera(std::string id, int64_t width, int64_t height, 
 GrabResult SyntheticCamera::grab(Frame& out, int64_t timeout_ns) {
   const int64_t now = mono_ns();
   if (next_ns_ == 0) next_ns_ = now;
-  if (next_ns_ - now > timeout_ns) return GrabResult::kTimeout;
+  if (next_ns_ - now > timeout_ns) {
+    const int64_t until = now + timeout_ns;  // wait out the timeout: no busy loop at low rates
+    timespec t{static_cast<time_t>(until / kNsPerS), static_cast<long>(until % kNsPerS)};
+    clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &t, nullptr);
+    return GrabResult::kTimeout;
+  }
   // A camera delivers at its frame rate: wait for the exposure time.
   timespec ts{static_cast<time_t>(next_ns_ / kNsPerS), static_cast<long>(next_ns_ % kNsPerS)};
   clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr);
@@ -52,9 +57,17 @@ MultiViewCapture::MultiViewCapture(std::vector<std::unique_ptr<CameraSource>> ca
     slots_.push_back(std::move(s));
   }
   // Start after every slot exists: the views are captured concurrently.
-  for (auto& s : slots_) {
-    Slot* slot = s.get();
-    slot->thread = std::thread([this, slot] { run(*slot); });
+  try {
+    for (auto& s : slots_) {
+      Slot* slot = s.get();
+      slot->thread = std::thread([this, slot] { run(*slot); });
+    }
+  } catch (...) {
+    stop_ = true;
+    for (auto& s : slots_) {
+      if (s->thread.joinable()) s->thread.join();
+    }
+    throw;
   }
 }
 
@@ -66,6 +79,18 @@ MultiViewCapture::~MultiViewCapture() {
 }
 
 void MultiViewCapture::run(Slot& slot) {
+  // An exception must not escape a thread (std::terminate): it ends the view
+  // and is reported through its counters.
+  try {
+    capture_loop(slot);
+  } catch (const std::exception& e) {
+    std::lock_guard<std::mutex> lock(slot.mutex);
+    slot.counters.ended = true;
+    slot.counters.last_error = std::string("capture failed: ") + e.what();
+  }
+}
+
+void MultiViewCapture::capture_loop(Slot& slot) {
   Frame frame;
   while (!stop_) {
     const GrabResult r = slot.camera->grab(frame, 100 * kNsPerMs);

@@ -4,6 +4,8 @@
 //   pp_camera_encoder --config deploy/camera_encoder.pbtxt [--set field.path=value]...
 
 #include <cstdio>
+#include <mutex>
+#include <optional>
 
 #include "camera_encoder.pb.h"
 #include "pp/camera_encoder/service.hpp"
@@ -23,20 +25,29 @@ int main(int argc, char** argv) {
     pp::config::CameraEncoderConfig cfg;
     pp::config::load(args.get("config"), args.values("set"), cfg);
     pp::log::init("camera_encoder", cfg.log().level());
-    std::atomic<pp::camera_encoder::EncoderService*> service{nullptr};
-    // Before any thread starts: every thread inherits the blocked signals.
+    // Declared before the signal thread, so that thread is joined before the
+    // service is destroyed; the mutex orders stop() against construction.
+    std::optional<pp::camera_encoder::EncoderService> svc;
+    std::mutex svc_mutex;
+    bool stop_requested = false;
+    // Before any other thread starts: every thread inherits the blocked signals.
     pp::ShutdownSignal signals([&](int sig) {
       spdlog::info("signal {}: stopping", sig);
-      if (auto* s = service.load()) s->stop();
+      std::lock_guard<std::mutex> lock(svc_mutex);
+      stop_requested = true;
+      if (svc) svc->stop();
     });
-    pp::camera_encoder::EncoderService svc(cfg);
-    service = &svc;
-    if (signals.requested()) svc.stop();
-    const int rc = svc.run();
-    service = nullptr;
-    return rc;
+    {
+      std::lock_guard<std::mutex> lock(svc_mutex);
+      svc.emplace(cfg);
+      if (stop_requested) svc->stop();
+    }
+    return svc->run();
   } catch (const pp::Error& e) {
     std::fprintf(stderr, "pp_camera_encoder: %s\n", e.what());
     return 2;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "pp_camera_encoder: unexpected error: %s\n", e.what());
+    return 3;
   }
 }

@@ -33,7 +33,10 @@ class Pacer {
     if (period_ == 0) return true;
     const int64_t now = mono_ns();
     if (next_ == 0) next_ = now;
-    if (next_ - now > timeout_ns) return false;
+    if (next_ - now > timeout_ns) {
+      sleep_until_mono(now + timeout_ns);  // no busy loop at low rates
+      return false;
+    }
     sleep_until_mono(next_);
     next_ = std::max(next_ + period_, mono_ns() - period_);
     return true;
@@ -44,10 +47,13 @@ class Pacer {
   int64_t next_ = 0;
 };
 
-void to_frame(const cv::Mat& bgr, uint64_t seq, Frame& out) {
+// False (frame untouched) unless the image is, or converts to, 8-bit BGR.
+bool to_frame(const cv::Mat& bgr, uint64_t seq, Frame& out) {
   cv::Mat m = bgr;
+  if (m.depth() != CV_8U) return false;
   if (m.channels() == 1) cv::cvtColor(bgr, m, cv::COLOR_GRAY2BGR);
   if (m.channels() == 4) cv::cvtColor(bgr, m, cv::COLOR_BGRA2BGR);
+  if (m.type() != CV_8UC3) return false;
   out.width = m.cols;
   out.height = m.rows;
   out.order = vision::ChannelOrder::kBGR;  // OpenCV's order; the preprocessor swaps
@@ -57,6 +63,7 @@ void to_frame(const cv::Mat& bgr, uint64_t seq, Frame& out) {
   for (int y = 0; y < m.rows; ++y) {
     std::memcpy(out.pixels.data() + static_cast<size_t>(y) * m.cols * 3, m.ptr(y), static_cast<size_t>(m.cols) * 3);
   }
+  return true;
 }
 
 // OpenCV VideoCapture: /dev/videoN or an index, a video file, a GStreamer
@@ -124,7 +131,12 @@ class VideoCaptureCamera final : public CameraSource {
     }
     reopened_for_loop_ = 0;
     backoff_s_ = 0;
-    to_frame(mat_, ++seq_, out);
+    if (!to_frame(mat_, seq_ + 1, out)) {
+      error_ = "'" + cfg_.uri() + "' delivers frames of OpenCV type " + std::to_string(mat_.type()) +
+               ", expected 8-bit gray, BGR or BGRA";
+      return GrabResult::kError;
+    }
+    ++seq_;
     return GrabResult::kFrame;
   }
 
@@ -191,7 +203,11 @@ class ImageFolderCamera final : public CameraSource {
       error_ = "cannot decode '" + path.string() + "'";
       return GrabResult::kError;
     }
-    to_frame(m, ++seq_, out);
+    if (!to_frame(m, seq_ + 1, out)) {
+      error_ = "'" + path.string() + "' is not an 8-bit image";
+      return GrabResult::kError;
+    }
+    ++seq_;
     return GrabResult::kFrame;
   }
 
@@ -212,28 +228,17 @@ class DdsCamera final : public CameraSource {
     ws_.on_data(reader_, [this] {
       reader_.take_each([this](const pp_msg_CameraFrame& s, const dds_sample_info_t&) {
         if (cfg_.id() != s.camera_id) return;  // another camera on the same topic
-        if (s.encoding == pp_msg_IMAGE_ENCODING_JPEG) {
-          cv::Mat buf(1, static_cast<int>(s.data._length), CV_8UC1, s.data._buffer);
-          cv::Mat m = cv::imdecode(buf, cv::IMREAD_COLOR);
-          if (m.empty()) {
-            ++bad_;
-            error_ = "undecodable JPEG from " + std::string(s.header.source_id);
-            return;
-          }
-          to_frame(m, s.header.seq, pending_);
-        } else {
-          pending_.width = s.width;
-          pending_.height = s.height;
-          pending_.order = s.encoding == pp_msg_IMAGE_ENCODING_RAW_BGR8 ? vision::ChannelOrder::kBGR
-                                                                          : vision::ChannelOrder::kRGB;
-          pending_.pixels.assign(s.data._buffer, s.data._buffer + s.data._length);
-          pending_.seq = s.header.seq;
+        // take_each is noexcept: nothing may escape this callback.
+        try {
+          receive(s);
+        } catch (const std::exception& e) {
+          ++bad_;
+          error_ = std::string("cannot use a frame from ") + s.header.source_id + ": " + e.what();
         }
-        pending_.capture_ns = s.capture_ns;  // the sender's exposure stamp
-        have_ = true;
       });
     });
   }
+
   const std::string& id() const noexcept override { return cfg_.id(); }
   std::string last_error() const override { return error_; }
   GrabResult grab(Frame& out, int64_t timeout_ns) override {
@@ -249,12 +254,39 @@ class DdsCamera final : public CameraSource {
   }
 
  private:
+  void receive(const pp_msg_CameraFrame& s) {
+    if (s.encoding == pp_msg_IMAGE_ENCODING_JPEG) {
+      cv::Mat buf(1, static_cast<int>(s.data._length), CV_8UC1, s.data._buffer);
+      cv::Mat m = cv::imdecode(buf, cv::IMREAD_COLOR);
+      if (m.empty()) {
+        ++bad_;
+        error_ = "undecodable JPEG from " + std::string(s.header.source_id);
+        return;
+      }
+      if (!to_frame(m, seq_ + 1, pending_)) {
+        ++bad_;
+        error_ = "JPEG from " + std::string(s.header.source_id) + " is not an 8-bit color image";
+        return;
+      }
+    } else {
+      pending_.width = s.width;
+      pending_.height = s.height;
+      pending_.order = s.encoding == pp_msg_IMAGE_ENCODING_RAW_BGR8 ? vision::ChannelOrder::kBGR
+                                                                      : vision::ChannelOrder::kRGB;
+      pending_.pixels.assign(s.data._buffer, s.data._buffer + s.data._length);
+    }
+    // Our own count: a restarted sender starts its header.seq again at 1.
+    pending_.seq = ++seq_;
+    pending_.capture_ns = s.capture_ns;  // the sender's exposure stamp
+    have_ = true;
+  }
+
   config::CameraSource cfg_;
   dds::Reader<pp_msg_CameraFrame> reader_;
   dds::WaitSet ws_;
   Frame pending_;
   bool have_ = false;
-  uint64_t bad_ = 0;
+  uint64_t bad_ = 0, seq_ = 0;
   std::string error_;
 };
 

@@ -65,10 +65,12 @@ struct EncoderService::Impl {
   std::unique_ptr<engine::Backend> backend;
   std::unique_ptr<models::Dinov2> model;
   std::unique_ptr<vision::Preprocessor> preprocess;
-  std::unique_ptr<MultiViewCapture> capture;
   std::unique_ptr<dds::Participant> participant;
   std::unique_ptr<dds::Writer<pp_msg_PatchFeatures>> features_writer;
   std::unique_ptr<dds::Writer<pp_msg_ServiceStatus>> status_writer;
+  // After the participant: destroyed (camera threads joined) before it, as
+  // DDS cameras use its readers.
+  std::unique_ptr<MultiViewCapture> capture;
   std::atomic<bool> stop{false};
   uint64_t fingerprint = 0;
   int64_t image_h = 0, image_w = 0;
@@ -137,6 +139,13 @@ EncoderService::EncoderService(const config::CameraEncoderConfig& cfg) : impl_(s
   if (cfg.cameras_size() < 1) throw ConfigError("cameras: expected at least one camera");
   const auto out0 = pc.output_size(cfg.cameras(0).height(), cfg.cameras(0).width());
   for (const auto& cam : cfg.cameras()) {
+    const auto rs = pc.resized_size(cam.height(), cam.width());
+    if (pc.center_crop && (rs.first < pc.crop_h || rs.second < pc.crop_w)) {
+      throw ConfigError("camera '" + cam.id() + "': " + std::to_string(cam.width()) + "x" +
+                        std::to_string(cam.height()) + " resizes to " + std::to_string(rs.second) + "x" +
+                        std::to_string(rs.first) + ", smaller than the " + std::to_string(pc.crop_w) + "x" +
+                        std::to_string(pc.crop_h) + " crop");
+    }
     if (pc.output_size(cam.height(), cam.width()) != out0) {
       throw ConfigError("camera '" + cam.id() + "': preprocesses to another size than camera '" + cfg.cameras(0).id() +
                         "'; all views of a cell must give the same input size");
@@ -255,12 +264,18 @@ int EncoderService::run() {
         if (f.width <= 0 || f.height <= 0 || f.pixels.size() != static_cast<size_t>(f.width * f.height * 3)) {
           bad_frame = "camera " + m.capture->view_id(v) + ": frame of " + std::to_string(f.pixels.size()) +
                       " bytes for " + std::to_string(f.width) + "x" + std::to_string(f.height) + "x3";
-        } else if (m.preprocess->config().output_size(f.height, f.width) != std::make_pair(m.image_h, m.image_w) ||
-                   m.preprocess->config().resized_size(f.height, f.width).first < m.image_h ||
-                   m.preprocess->config().resized_size(f.height, f.width).second < m.image_w) {
+        } else if (m.preprocess->config().output_size(f.height, f.width) != std::make_pair(m.image_h, m.image_w)) {
           bad_frame = "camera " + m.capture->view_id(v) + ": " + std::to_string(f.width) + "x" +
                       std::to_string(f.height) + " frame preprocesses to another size than the configured " +
                       std::to_string(m.image_w) + "x" + std::to_string(m.image_h) + " input";
+        } else {
+          const auto rs = m.preprocess->config().resized_size(f.height, f.width);
+          if (rs.first < m.image_h || rs.second < m.image_w) {
+            bad_frame = "camera " + m.capture->view_id(v) + ": " + std::to_string(f.width) + "x" +
+                        std::to_string(f.height) + " frame resizes to " + std::to_string(rs.second) + "x" +
+                        std::to_string(rs.first) + ", smaller than the " + std::to_string(m.image_w) + "x" +
+                        std::to_string(m.image_h) + " crop";
+          }
         }
       }
     }

@@ -93,6 +93,7 @@ class MultiViewCapture {
     std::thread thread;
   };
   void run(Slot& slot);
+  void capture_loop(Slot& slot);
   std::vector<std::unique_ptr<Slot>> slots_;
   std::atomic<bool> stop_{false};
 };
