@@ -8,6 +8,7 @@
 #include <Eigen/Core>
 #include <unsupported/Eigen/SpecialFunctions>
 #include <algorithm>
+#include <cstring>
 #include <cmath>
 #include <limits>
 #include <vector>
@@ -88,11 +89,19 @@ class CpuBackend final : public Backend {
     // Inside our parallel region OpenBLAS runs single-threaded; outside it
     // would use omp_get_max_threads() threads, so every call is made from
     // within a region: split the columns when wide enough, else the rows.
+    // The bias is written into y first and accumulated onto (beta = 1): that
+    // replaces both OpenBLAS's pass zeroing y (beta = 0) and a bias pass.
     auto gemm = [&](int64_t m0, int64_t m1, int64_t n0, int64_t n1) {
       if (m1 <= m0 || n1 <= n0) return;
+      if (b != nullptr) {
+        for (int64_t i = m0; i < m1; ++i) std::memcpy(y + i * ldy + n0, b + n0, static_cast<size_t>(n1 - n0) * 4);
+      }
       cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasTrans, static_cast<blasint>(m1 - m0), static_cast<blasint>(n1 - n0),
                   static_cast<blasint>(K), 1.0f, x + m0 * ldx, static_cast<blasint>(ldx), W + n0 * K,
-                  static_cast<blasint>(K), 0.0f, y + m0 * ldy + n0, static_cast<blasint>(ldy));
+                  static_cast<blasint>(K), b != nullptr ? 1.0f : 0.0f, y + m0 * ldy + n0, static_cast<blasint>(ldy));
+      if (act != Activation::kNone) {
+        for (int64_t i = m0; i < m1; ++i) activate_span(y + i * ldy + n0, n1 - n0, act);
+      }
     };
     const int64_t T = threads_;
     if (T == 1) {
@@ -104,32 +113,35 @@ class CpuBackend final : public Backend {
       const int64_t step = (M + T - 1) / T;
       parallel_for(T, [&](int64_t t) { gemm(t * step, std::min(M, (t + 1) * step), 0, N); });
     }
-    if (b == nullptr && act == Activation::kNone) return;
-    parallel_for(M, [&](int64_t i) {
-      float* row = y + i * ldy;
-      if (b != nullptr) ArrMap(row, N) += Eigen::Map<const Eigen::ArrayXf>(b, N);
-      activate_span(row, N, act);
-    });
+  }
+
+  // One row: two passes (mean, then mean squared deviation, biased as
+  // torch), vectorised in float.
+  static void layernorm_row(const float* r, int64_t D, const float* gamma, const float* beta, float eps, float* o) {
+    Eigen::Map<const Eigen::ArrayXf> xr(r, D);
+    const float mean = xr.mean();
+    const float var = (xr - mean).square().mean();
+    const float inv = 1.0f / std::sqrt(var + eps);
+    ArrMap(o, D) = (xr - mean) * inv * Eigen::Map<const Eigen::ArrayXf>(gamma, D) + Eigen::Map<const Eigen::ArrayXf>(beta, D);
   }
 
   void layernorm(const float* x, int64_t M, int64_t D, int64_t ldx, const float* gamma, const float* beta, float eps,
                  float* y, int64_t ldy) override {
+    parallel_for(M, [&](int64_t i) { layernorm_row(x + i * ldx, D, gamma, beta, eps, y + i * ldy); });
+  }
+
+  void add_scaled_layernorm(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy,
+                            const float* scale, const float* gamma, const float* beta, float eps, float* out,
+                            int64_t ldo) override {
     parallel_for(M, [&](int64_t i) {
-      const float* r = x + i * ldx;
-      // Two passes in double: mean, then variance (biased), as torch.
-      double mean = 0.0;
-      for (int64_t j = 0; j < D; ++j) mean += r[j];
-      mean /= static_cast<double>(D);
-      double var = 0.0;
-      for (int64_t j = 0; j < D; ++j) {
-        const double d = r[j] - mean;
-        var += d * d;
+      ArrMap xr(x + i * ldx, D);
+      Eigen::Map<const Eigen::ArrayXf> yr(y + i * ldy, D);
+      if (scale != nullptr) {
+        xr += Eigen::Map<const Eigen::ArrayXf>(scale, D) * yr;
+      } else {
+        xr += yr;
       }
-      var /= static_cast<double>(D);
-      const float inv = static_cast<float>(1.0 / std::sqrt(var + eps));
-      const float m = static_cast<float>(mean);
-      float* o = y + i * ldy;
-      for (int64_t j = 0; j < D; ++j) o[j] = (r[j] - m) * inv * gamma[j] + beta[j];
+      layernorm_row(x + i * ldx, D, gamma, beta, eps, out + i * ldo);
     });
   }
 

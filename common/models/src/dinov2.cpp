@@ -269,15 +269,20 @@ Dinov2::Output Dinov2::forward(const float* pixels, int64_t B, int64_t h, int64_
   const int64_t hd = D / c.heads;
   const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
   const int64_t H = c.mlp_hidden;
-  for (const Layer& L : layers_) {
-    backend_.layernorm(x, M, D, D, L.n1_g.data(), L.n1_b.data(), static_cast<float>(c.eps), h_.data(), D);
+  // Each block: x += ls1 * Attn(LN1 x); x += ls2 * MLP(LN2 x). The residual
+  // add and the following norm (LN2, the next block's LN1, the final norm)
+  // are one fused pass.
+  const float eps = static_cast<float>(c.eps);
+  backend_.layernorm(x, M, D, D, layers_[0].n1_g.data(), layers_[0].n1_b.data(), eps, h_.data(), D);
+  for (size_t li = 0; li < layers_.size(); ++li) {
+    const Layer& L = layers_[li];
     backend_.linear(h_.data(), M, D, D, L.qkv_w.data(), L.qkv_b.data(), 3 * D, qkv_.data(), 3 * D);
     const float* q = qkv_.data();
     backend_.attention(q, 3 * D, q + D, 3 * D, q + 2 * D, 3 * D, B, T, T, c.heads, hd, scale, engine::AttentionMask{},
                        attn_.data(), D);
     backend_.linear(attn_.data(), M, D, D, L.o_w.data(), L.o_b.data(), D, h_.data(), D);
-    backend_.add_scaled(x, M, D, D, h_.data(), D, c.layerscale ? L.ls1.data() : nullptr);
-    backend_.layernorm(x, M, D, D, L.n2_g.data(), L.n2_b.data(), static_cast<float>(c.eps), h_.data(), D);
+    backend_.add_scaled_layernorm(x, M, D, D, h_.data(), D, c.layerscale ? L.ls1.data() : nullptr, L.n2_g.data(),
+                                  L.n2_b.data(), eps, h_.data(), D);
     if (c.swiglu) {
       backend_.linear(h_.data(), M, D, D, L.fc1_w.data(), L.fc1_b.data(), 2 * H, mlp_.data(), 2 * H);
       backend_.swiglu(mlp_.data(), M, H, 2 * H, gate_.data(), H);
@@ -286,9 +291,12 @@ Dinov2::Output Dinov2::forward(const float* pixels, int64_t B, int64_t h, int64_
       backend_.linear(h_.data(), M, D, D, L.fc1_w.data(), L.fc1_b.data(), H, mlp_.data(), H, Activation::kGeluExact);
       backend_.linear(mlp_.data(), M, H, H, L.fc2_w.data(), L.fc2_b.data(), D, h_.data(), D);
     }
-    backend_.add_scaled(x, M, D, D, h_.data(), D, c.layerscale ? L.ls2.data() : nullptr);
+    const bool last = li + 1 == layers_.size();
+    const Tensor& g = last ? final_g_ : layers_[li + 1].n1_g;
+    const Tensor& bb = last ? final_b_ : layers_[li + 1].n1_b;
+    backend_.add_scaled_layernorm(x, M, D, D, h_.data(), D, c.layerscale ? L.ls2.data() : nullptr, g.data(), bb.data(),
+                                  eps, last ? out_.data() : h_.data(), D);
   }
-  backend_.layernorm(x, M, D, D, final_g_.data(), final_b_.data(), static_cast<float>(c.eps), out_.data(), D);
 
   Output o;
   o.batch = B;

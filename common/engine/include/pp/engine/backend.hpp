@@ -60,6 +60,13 @@ class Backend {
   virtual void layernorm(const float* x, int64_t M, int64_t D, int64_t ldx, const float* gamma, const float* beta,
                          float eps, float* y, int64_t ldy) = 0;
 
+  /// x[M,D] += scale[D] * y[M,D] (scale may be null = 1), then
+  /// out[M,D] = layernorm(x) * gamma + beta: the residual add of one block
+  /// fused with the norm that opens the next, one pass over memory.
+  virtual void add_scaled_layernorm(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy,
+                                    const float* scale, const float* gamma, const float* beta, float eps, float* out,
+                                    int64_t ldo) = 0;
+
   /// x[i] = act(x[i]) for n values.
   virtual void activate(float* x, int64_t n, Activation act) = 0;
 
