@@ -40,6 +40,9 @@ int publish_n(pp::dds::Participant& p, pp::msgs::Synthetic& synth, int count, in
     std::fprintf(stderr, "peer: no reader on %s\n", w.topic().c_str());
     return 3;
   }
+  // Matching is not symmetric in time: give the reader's side a moment to
+  // discover this writer, or best-effort samples sent now are dropped there.
+  usleep(200'000);
   for (int i = 1; i <= count; ++i) {
     auto st = w.write(synth.make<T>(static_cast<uint64_t>(i)));
     if (st != pp::dds::Status::kOk) {

@@ -78,7 +78,12 @@ struct Received {
 template <class T>
 void expect_from_peer(Participant& p, WaitSet& ws, std::vector<std::shared_ptr<void>>& keep,
                       std::map<std::string, Received>& got, Synthetic& expected) {
-  auto r = std::make_shared<Reader<T>>(p);
+  // The topic's profile with a deeper reader history: this test counts every
+  // sample, and with keep-last 1 a test process descheduled for a few ms on a
+  // loaded machine would see a newer sample replace one it had not taken.
+  pp::dds::QosSpec qos = pp::dds::profile(pp::dds::TopicTraits<T>::kProfile);
+  qos.depth = 16;
+  auto r = std::make_shared<Reader<T>>(p, qos);
   keep.push_back(r);
   Received* slot = &got[r->topic()];
   ws.on_data(*r, [rp = r.get(), slot, &expected] {
@@ -121,7 +126,11 @@ TEST(RoundTripCrossProcess, EveryTypeArrivesExact) {
     }
     return true;
   };
-  EXPECT_TRUE(pp::test::dispatch_until(ws, all_in, 30 * kSecond));
+  EXPECT_TRUE(pp::test::dispatch_until(ws, all_in, 30 * kSecond)) << [&] {
+    std::string counts;
+    for (const auto& t : pp::msgs::topics()) counts += std::string(" ") + t.topic + "=" + std::to_string(got[t.topic].count);
+    return "received:" + counts;
+  }();
   ASSERT_TRUE(peer.wait_for(10000));
   EXPECT_EQ(peer.exit_code(), 0);
   for (const auto& t : pp::msgs::topics()) {
