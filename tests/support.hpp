@@ -10,6 +10,7 @@
 
 #include "pp/dds/participant.hpp"
 #include "pp/dds/waitset.hpp"
+#include "pp/util/error.hpp"
 #include "pp/util/time.hpp"
 
 namespace pp::test {
@@ -48,6 +49,17 @@ inline bool dispatch_until(pp::dds::WaitSet& ws, const std::function<bool()>& do
     ws.dispatch(std::min<int64_t>(left, 50 * pp::kNsPerMs));
   }
   return true;
+}
+
+/// The message of the pp::Error (ConfigError included) that `fn` throws, or
+/// "(no error)".
+inline std::string error_of(const std::function<void()>& fn) {
+  try {
+    fn();
+  } catch (const pp::Error& e) {
+    return e.what();
+  }
+  return "(no error)";
 }
 
 /// A fresh temporary folder (removed by the caller if it wants).

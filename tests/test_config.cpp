@@ -15,6 +15,7 @@
 
 namespace {
 
+using pp::test::error_of;
 namespace fs = std::filesystem;
 using pp::config::CameraEncoderConfig;
 using pp::config::FrankaBridgeConfig;
@@ -24,15 +25,6 @@ std::string write_config(const std::string& dir, const std::string& name, const 
   std::string path = dir + "/" + name;
   std::ofstream(path) << text;
   return path;
-}
-
-std::string error_of(const std::function<void()>& fn) {
-  try {
-    fn();
-  } catch (const pp::ConfigError& e) {
-    return e.what();
-  }
-  return "(no error)";
 }
 
 const char* kMinimalEncoder = R"(

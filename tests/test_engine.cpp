@@ -17,6 +17,7 @@
 
 namespace {
 
+using pp::test::error_of;
 namespace fs = std::filesystem;
 using pp::engine::SafeTensorsFile;
 using pp::engine::Tensor;
@@ -110,15 +111,6 @@ TEST(Interpolate, MatchesPyTorchBicubicOnEveryGoldenCase) {
 }
 
 // ------------------------------------------------------------ bad input
-
-std::string error_of(const std::function<void()>& fn) {
-  try {
-    fn();
-  } catch (const pp::Error& e) {
-    return e.what();
-  }
-  return "(no error)";
-}
 
 std::string write_bytes(const std::string& dir, const std::string& name, const std::string& bytes) {
   std::string path = dir + "/" + name;

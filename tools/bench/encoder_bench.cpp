@@ -56,7 +56,6 @@ int main(int argc, char** argv) {
       for (int t : {1, 2}) cases.push_back({"ViT-L/14 (WebSSL, SwiGLU)", pp::models::webssl_large_config(), 1, t});
     }
     std::printf("%-26s %5s %7s %10s %10s %8s\n", "model @224", "batch", "threads", "median ms", "p90 ms", "GFLOPS");
-    std::string last_dir;
     for (const auto& c : cases) {
       const std::string dir = tmp + "/" + (c.cfg.hidden == 384 ? "vits" : "vitl");
       if (!std::filesystem::exists(dir + "/model.safetensors")) pp::models::write_random_dinov2(dir, c.cfg, 7);

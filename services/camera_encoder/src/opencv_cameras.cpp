@@ -232,7 +232,7 @@ class DdsCamera final : public CameraSource {
         try {
           receive(s);
         } catch (const std::exception& e) {
-          ++bad_;
+          error_pending_ = true;
           error_ = std::string("cannot use a frame from ") + s.header.source_id + ": " + e.what();
         }
       });
@@ -244,6 +244,10 @@ class DdsCamera final : public CameraSource {
   GrabResult grab(Frame& out, int64_t timeout_ns) override {
     const int64_t end = mono_ns() + timeout_ns;
     while (!have_) {
+      if (error_pending_) {
+        error_pending_ = false;
+        return GrabResult::kError;  // counted and shown in the view's status
+      }
       const int64_t left = end - mono_ns();
       if (left <= 0) return GrabResult::kTimeout;
       ws_.dispatch(left);
@@ -259,12 +263,12 @@ class DdsCamera final : public CameraSource {
       cv::Mat buf(1, static_cast<int>(s.data._length), CV_8UC1, s.data._buffer);
       cv::Mat m = cv::imdecode(buf, cv::IMREAD_COLOR);
       if (m.empty()) {
-        ++bad_;
+        error_pending_ = true;
         error_ = "undecodable JPEG from " + std::string(s.header.source_id);
         return;
       }
       if (!to_frame(m, seq_ + 1, pending_)) {
-        ++bad_;
+        error_pending_ = true;
         error_ = "JPEG from " + std::string(s.header.source_id) + " is not an 8-bit color image";
         return;
       }
@@ -286,7 +290,8 @@ class DdsCamera final : public CameraSource {
   dds::WaitSet ws_;
   Frame pending_;
   bool have_ = false;
-  uint64_t bad_ = 0, seq_ = 0;
+  uint64_t seq_ = 0;
+  bool error_pending_ = false;  // an unusable frame arrived: the next grab reports kError
   std::string error_;
 };
 

@@ -40,10 +40,4 @@ void borrow(Seq& seq, E* data, size_t n) noexcept {
 /// set to now (wall clock).
 void set_header(pp_msg_MessageHeader& h, std::string_view source_id, uint64_t seq, int64_t stamp_ns) noexcept;
 
-/// Every message struct starts with its header.
-template <class T>
-const pp_msg_MessageHeader& header_of(const T& s) noexcept {
-  return s.header;
-}
-
 }  // namespace pp::msgs
