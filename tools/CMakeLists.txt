@@ -18,3 +18,6 @@ target_link_libraries(pp_bench_encoder PRIVATE pp::models pp::engine pp::util pp
 
 add_executable(pp_encode encode/pp_encode.cpp)
 target_link_libraries(pp_encode PRIVATE pp::models pp::vision pp::engine pp::opencv pp::util pp::warnings)
+
+add_executable(pp_policy_run policy/pp_policy_run.cpp)
+target_link_libraries(pp_policy_run PRIVATE pp::models pp::engine pp::util pp::warnings)

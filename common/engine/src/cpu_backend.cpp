@@ -145,6 +145,17 @@ class CpuBackend final : public Backend {
     });
   }
 
+  void add_rows(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy, int64_t div,
+                int64_t mod) override {
+    parallel_for(M, [&](int64_t i) {
+      ArrMap(x + i * ldx, D) += Eigen::Map<const Eigen::ArrayXf>(y + ((i / div) % mod) * ldy, D);
+    });
+  }
+
+  void copy(float* dst, const float* src, int64_t n) override {
+    std::memcpy(dst, src, static_cast<size_t>(n) * sizeof(float));
+  }
+
   void activate(float* x, int64_t n, Activation act) override {
     const int64_t chunk = 4096;
     parallel_for((n + chunk - 1) / chunk, [&](int64_t c) {
@@ -194,23 +205,39 @@ class CpuBackend final : public Backend {
       const float* Q = q + b * Tq * ldq + h * hd;
       const float* Km = k + b * Tk * ldk + h * hd;
       const float* V = v + b * Tk * ldv + h * hd;
-      cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasTrans, static_cast<blasint>(Tq), static_cast<blasint>(Tk),
-                  static_cast<blasint>(hd), scale, Q, static_cast<blasint>(ldq), Km, static_cast<blasint>(ldk), 0.0f,
-                  S, static_cast<blasint>(Tk));
-      for (int64_t i = 0; i < Tq; ++i) {
-        float* row = S + i * Tk;
-        if (mask.kind != AttentionMask::Kind::kNone) {
-          for (int64_t j = 0; j < Tk; ++j) {
-            if (!mask.visible(i, j, Tk)) row[j] = -std::numeric_limits<float>::infinity();
-          }
+      // Query rows in blocks that share a key range: one per frame for
+      // block-causal masks, 64 rows for token-causal ones, all rows
+      // otherwise. Keys past a block's range are never computed.
+      int64_t i0 = 0;
+      while (i0 < Tq) {
+        int64_t i1 = Tq;
+        if (mask.kind == AttentionMask::Kind::kBlockCausal) {
+          const int64_t f = (i0 + mask.query_offset) / mask.frame_tokens;
+          i1 = std::min(Tq, (f + 1) * mask.frame_tokens - mask.query_offset);
+        } else if (mask.kind == AttentionMask::Kind::kTokenCausal) {
+          i1 = std::min(Tq, i0 + 64);
         }
-        ArrMap r(row, Tk);
-        r = (r - r.maxCoeff()).exp();
-        r *= 1.0f / r.sum();
+        const int64_t kend = mask.key_end(i1 - 1, Tk);
+        const int64_t rows = i1 - i0;
+        cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasTrans, static_cast<blasint>(rows), static_cast<blasint>(kend),
+                    static_cast<blasint>(hd), scale, Q + i0 * ldq, static_cast<blasint>(ldq), Km,
+                    static_cast<blasint>(ldk), 0.0f, S, static_cast<blasint>(kend));
+        for (int64_t r = 0; r < rows; ++r) {
+          float* row = S + r * kend;
+          if (mask.kind == AttentionMask::Kind::kTokenCausal || mask.kind == AttentionMask::Kind::kExplicit) {
+            for (int64_t j = 0; j < kend; ++j) {
+              if (!mask.visible(i0 + r, j, Tk)) row[j] = -std::numeric_limits<float>::infinity();
+            }
+          }
+          ArrMap rr(row, kend);
+          rr = (rr - rr.maxCoeff()).exp();
+          rr *= 1.0f / rr.sum();
+        }
+        cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, static_cast<blasint>(rows), static_cast<blasint>(hd),
+                    static_cast<blasint>(kend), 1.0f, S, static_cast<blasint>(kend), V, static_cast<blasint>(ldv), 0.0f,
+                    out + (b * Tq + i0) * ldo + h * hd, static_cast<blasint>(ldo));
+        i0 = i1;
       }
-      cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, static_cast<blasint>(Tq), static_cast<blasint>(hd),
-                  static_cast<blasint>(Tk), 1.0f, S, static_cast<blasint>(Tk), V, static_cast<blasint>(ldv), 0.0f,
-                  out + b * Tq * ldo + h * hd, static_cast<blasint>(ldo));
     });
   }
 

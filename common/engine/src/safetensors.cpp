@@ -6,6 +6,7 @@
 #include <unistd.h>
 
 #include <cerrno>
+#include <cmath>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -308,13 +309,56 @@ uint64_t WeightStore::content_hash() const {
   return h;
 }
 
-void write_safetensors(const std::string& path, const std::vector<std::pair<std::string, const Tensor*>>& tensors,
+std::vector<int64_t> SafeTensorsFile::read_int(const std::string& name, Shape* shape) const {
+  const TensorInfo& ti = info(name);
+  if (shape != nullptr) *shape = ti.shape;
+  const int64_t n = numel(ti.shape);
+  const uint8_t* p = bytes(name);
+  std::vector<int64_t> out(static_cast<size_t>(n));
+  for (int64_t i = 0; i < n; ++i) {
+    int64_t v = 0;
+    double d = 0;
+    bool real = false;
+    switch (ti.dtype) {
+      case DType::kI64: std::memcpy(&v, p + i * 8, 8); break;
+      case DType::kI32: {
+        int32_t x;
+        std::memcpy(&x, p + i * 4, 4);
+        v = x;
+        break;
+      }
+      case DType::kU8: v = p[i]; break;
+      case DType::kF32: {
+        float x;
+        std::memcpy(&x, p + i * 4, 4);
+        d = x;
+        real = true;
+        break;
+      }
+      case DType::kF64: std::memcpy(&d, p + i * 8, 8); real = true; break;
+      default:
+        throw Error(path_ + ": tensor " + name + ": expected an integer dtype (I64, I32, U8), got " +
+                    to_string(ti.dtype));
+    }
+    if (real) {
+      if (!(std::fabs(d) < 9.0e15) || d != std::floor(d)) {
+        throw Error(path_ + ": tensor " + name + ": element " + std::to_string(i) + " is not an integer (" +
+                    std::to_string(d) + ")");
+      }
+      v = static_cast<int64_t>(d);
+    }
+    out[static_cast<size_t>(i)] = v;
+  }
+  return out;
+}
+
+void write_safetensors(const std::string& path, const std::vector<RawTensor>& tensors,
                        const std::map<std::string, std::string>& metadata) {
   nlohmann::json h = nlohmann::json::object();
   uint64_t offset = 0;
-  for (const auto& [name, t] : tensors) {
-    const uint64_t bytes = static_cast<uint64_t>(t->size()) * 4;
-    h[name] = {{"dtype", "F32"}, {"shape", t->shape()}, {"data_offsets", {offset, offset + bytes}}};
+  for (const auto& t : tensors) {
+    const uint64_t bytes = static_cast<uint64_t>(numel(t.shape)) * dtype_size(t.dtype);
+    h[t.name] = {{"dtype", to_string(t.dtype)}, {"shape", t.shape}, {"data_offsets", {offset, offset + bytes}}};
     offset += bytes;
   }
   if (!metadata.empty()) h["__metadata__"] = metadata;
@@ -325,10 +369,18 @@ void write_safetensors(const std::string& path, const std::vector<std::pair<std:
   const uint64_t len = header.size();
   f.write(reinterpret_cast<const char*>(&len), 8);
   f.write(header.data(), static_cast<std::streamsize>(header.size()));
-  for (const auto& [name, t] : tensors) {
-    f.write(reinterpret_cast<const char*>(t->data()), static_cast<std::streamsize>(t->size() * 4));
+  for (const auto& t : tensors) {
+    f.write(static_cast<const char*>(t.data),
+            static_cast<std::streamsize>(static_cast<uint64_t>(numel(t.shape)) * dtype_size(t.dtype)));
   }
   if (!f) throw Error(path + ": write failed");
+}
+
+void write_safetensors(const std::string& path, const std::vector<std::pair<std::string, const Tensor*>>& tensors,
+                       const std::map<std::string, std::string>& metadata) {
+  std::vector<RawTensor> raw;
+  for (const auto& [name, t] : tensors) raw.push_back({name, DType::kF32, t->shape(), t->data()});
+  write_safetensors(path, raw, metadata);
 }
 
 }  // namespace pp::engine

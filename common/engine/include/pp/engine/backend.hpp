@@ -19,7 +19,9 @@ namespace pp::engine {
 enum class Activation { kNone, kGeluExact, kGeluTanh, kRelu, kSilu, kMish };
 
 /// Which keys a query may attend to. Tokens are grouped in frames of
-/// `frame_tokens` consecutive tokens (block-causal).
+/// `frame_tokens` consecutive tokens (block-causal). Query row i stands for
+/// sequence position i + query_offset (a suffix of the queries, e.g. only
+/// the last token in a network's last layer), keys for positions 0..Tk-1.
 struct AttentionMask {
   enum class Kind {
     kNone,          ///< full attention
@@ -29,16 +31,31 @@ struct AttentionMask {
   };
   Kind kind = Kind::kNone;
   int64_t frame_tokens = 1;
-  const uint8_t* allowed = nullptr;
+  const uint8_t* allowed = nullptr;  ///< kExplicit: [Tq, Tk] row-major, indexed by query row
+  int64_t query_offset = 0;
 
   bool visible(int64_t i, int64_t j, int64_t keys) const noexcept {
     switch (kind) {
       case Kind::kNone: return true;
-      case Kind::kBlockCausal: return j / frame_tokens <= i / frame_tokens;
-      case Kind::kTokenCausal: return j <= i;
+      case Kind::kBlockCausal: return j / frame_tokens <= (i + query_offset) / frame_tokens;
+      case Kind::kTokenCausal: return j <= i + query_offset;
       case Kind::kExplicit: return allowed[i * keys + j] != 0;
     }
     return true;
+  }
+  /// One past the last key query row i may see (keys beyond need no work).
+  int64_t key_end(int64_t i, int64_t keys) const noexcept {
+    switch (kind) {
+      case Kind::kBlockCausal: {
+        const int64_t e = ((i + query_offset) / frame_tokens + 1) * frame_tokens;
+        return e < keys ? e : keys;
+      }
+      case Kind::kTokenCausal: {
+        const int64_t e = i + query_offset + 1;
+        return e < keys ? e : keys;
+      }
+      default: return keys;
+    }
   }
 };
 
@@ -67,6 +84,15 @@ class Backend {
                                     const float* scale, const float* gamma, const float* beta, float eps, float* out,
                                     int64_t ldo) = 0;
 
+  /// x[i, :] += y[(i / div) % mod, :] for i < M (row broadcast: position
+  /// embeddings (div 1, mod M), one row per frame (div = tokens per frame),
+  /// one row per token of a frame (mod = tokens per frame), one row (mod 1)).
+  virtual void add_rows(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy, int64_t div,
+                        int64_t mod) = 0;
+
+  /// dst[0:n] = src[0:n] (backend memory).
+  virtual void copy(float* dst, const float* src, int64_t n) = 0;
+
   /// x[i] = act(x[i]) for n values.
   virtual void activate(float* x, int64_t n, Activation act) = 0;
 
@@ -79,7 +105,8 @@ class Backend {
 
   /// Multi-head scaled dot-product attention for B sequences: q [B*Tq, H*hd],
   /// k and v [B*Tk, H*hd] (row strides ldq/ldk/ldv), out [B*Tq, H*hd] (ldo).
-  /// softmax(q k^T * scale + mask) v, head by head.
+  /// softmax(q k^T * scale + mask) v, head by head. Keys a causal mask
+  /// hides are skipped, not computed and discarded.
   virtual void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v, int64_t ldv,
                          int64_t B, int64_t Tq, int64_t Tk, int64_t heads, int64_t head_dim, float scale,
                          const AttentionMask& mask, float* out, int64_t ldo) = 0;

@@ -47,6 +47,9 @@ class SafeTensorsFile {
   /// The tensor as float32 (converted from F16/BF16/F64). When `expected` is
   /// not empty the stored shape must equal it.
   Tensor read(const std::string& name, const Shape& expected = {}) const;
+  /// An integer tensor (I64, I32, U8, or F32/F64 holding whole numbers) as
+  /// int64 values, with its shape; throws naming the tensor otherwise.
+  std::vector<int64_t> read_int(const std::string& name, Shape* shape = nullptr) const;
   /// Raw bytes of a tensor (valid while this object lives).
   const uint8_t* bytes(const std::string& name) const;
 
@@ -85,6 +88,16 @@ class WeightStore {
 /// Writes float32 tensors (and string metadata) as a safetensors file; for
 /// tools (pp_encode) and tests.
 void write_safetensors(const std::string& path, const std::vector<std::pair<std::string, const Tensor*>>& tensors,
+                       const std::map<std::string, std::string>& metadata = {});
+
+/// A tensor of any dtype to write: `data` holds numel(shape) elements.
+struct RawTensor {
+  std::string name;
+  DType dtype = DType::kF32;
+  Shape shape;
+  const void* data = nullptr;
+};
+void write_safetensors(const std::string& path, const std::vector<RawTensor>& tensors,
                        const std::map<std::string, std::string>& metadata = {});
 
 }  // namespace pp::engine

@@ -1,0 +1,747 @@
+// The Patch Policy over the backend seam: trunk (GPT, block-causal), VQ-BeT
+// head, Diffusion head with DDPM/DDIM. tools/patch_policy/model.py is the
+// reference of every step here.
+//
+// Work saved against the dense computation (same results):
+// - attention skips key blocks the causal masks hide (backend);
+// - with the VQ-BeT head only the newest frame's last token is read out, so
+//   the last layer computes queries, MLP and norms for that row only;
+// - the VQ-BeT offset head's last layer computes only the chosen codes' rows;
+// - the diffusion condition (trunk, condition encoder, cross-attention keys
+//   and values) is computed once per run; the time token's keys and values
+//   are tabulated for every timestep at load; only the decoder runs per step.
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <limits>
+#include <map>
+#include <random>
+
+#include "pp/engine/safetensors.hpp"
+#include "pp/models/policy.hpp"
+#include "pp/util/checksum.hpp"
+#include "pp/util/error.hpp"
+
+namespace pp::models {
+
+using engine::Activation;
+using engine::AttentionMask;
+using engine::Backend;
+using engine::Tensor;
+
+namespace {
+
+struct Lin {
+  Tensor w, b;
+  int64_t in = 0, out = 0;
+  const float* bias() const noexcept { return b.empty() ? nullptr : b.data(); }
+};
+struct Norm {
+  Tensor g, b;
+};
+
+// Draws from the weights read at load.
+class Weights {
+ public:
+  Weights(std::map<std::string, Tensor>&& m) : m_(std::move(m)) {}
+  Tensor take(const std::string& name) {
+    auto it = m_.find(name);
+    if (it == m_.end()) throw Error("policy: internal: tensor " + name + " not loaded");
+    Tensor t = std::move(it->second);
+    m_.erase(it);
+    return t;
+  }
+  bool has(const std::string& name) const { return m_.count(name) != 0; }
+  Lin lin(const std::string& name, bool bias = true) {
+    Lin l;
+    l.w = take(name + ".weight");
+    l.out = l.w.dim(0);
+    l.in = l.w.dim(1);
+    if (bias) l.b = take(name + ".bias");
+    return l;
+  }
+  Norm norm(const std::string& name) { return {take(name + ".weight"), take(name + ".bias")}; }
+  std::vector<Lin> mlp(const std::string& name, size_t hidden_layers) {
+    std::vector<Lin> v;
+    for (size_t i = 0; i <= hidden_layers; ++i) v.push_back(lin(name + "." + std::to_string(i)));
+    return v;
+  }
+
+ private:
+  std::map<std::string, Tensor> m_;
+};
+
+// Columns [c0, c0+n) of a row-major [rows, cols] matrix, as its own matrix.
+Tensor columns(const Tensor& w, int64_t c0, int64_t n) {
+  Tensor out({w.dim(0), n});
+  for (int64_t r = 0; r < w.dim(0); ++r) {
+    std::memcpy(out.data() + r * n, w.data() + r * w.dim(1) + c0, static_cast<size_t>(n) * sizeof(float));
+  }
+  return out;
+}
+
+// diffusers' squaredcos_cap_v2 betas (computed in double, stored as float
+// like torch.tensor(betas, dtype=float32)) and their float32 cumprod.
+std::vector<float> alphas_cumprod(int64_t n) {
+  auto abar = [](double t) {
+    const double c = std::cos((t + 0.008) / 1.008 * M_PI / 2);
+    return c * c;
+  };
+  std::vector<float> ac(static_cast<size_t>(n));
+  float acc = 1.0f;
+  for (int64_t i = 0; i < n; ++i) {
+    const double beta = std::min(1.0 - abar(static_cast<double>(i + 1) / n) / abar(static_cast<double>(i) / n), 0.999);
+    acc *= 1.0f - static_cast<float>(beta);
+    ac[static_cast<size_t>(i)] = acc;
+  }
+  return ac;
+}
+
+}  // namespace
+
+struct Policy::Impl {
+  PolicyConfig cfg;
+  Backend& be;
+  uint64_t fingerprint = 0;
+  std::mt19937_64 rng;
+  double flops = 0;
+
+  // sizes
+  int64_t T = 0, P = 0, N = 0, D = 0, E = 0, R = 0, Hm = 0;
+
+  // trunk
+  Tensor in_goal, in_feat, in_prop, in_b, pos;
+  struct Block {
+    Norm ln1, ln2;
+    Lin qkv, proj, fc, cproj;
+  };
+  std::vector<Block> blocks;
+  Norm ln_f;
+  Lin lm_head;
+
+  // VQ-BeT
+  std::vector<Lin> bin, bin1, bin2, offset, decoder;
+  Tensor codebooks;
+
+  // Diffusion
+  Lin input_emb, cond_obs, cond0, cond1, dhead;
+  Tensor pos_emb, time_pos;
+  struct DLayer {
+    Norm n1, n2, n3;
+    Lin qkv, out, cq, ckv, cout, ff1, ff2;
+  };
+  std::vector<DLayer> dlayers;
+  Norm dln_f;
+  Tensor time_kv;  // [layers, train_steps, 2 Dd]
+  std::vector<uint8_t> cross_allowed;
+  std::vector<float> ac;
+
+  // workspaces
+  Tensor feats, prop, x, h, qkv, att, y, mlp, goal_rows, prop_rows, out;
+  Tensor mlp_a, mlp_b, logits, offsum, latent, actions_n, actions, bin2_in;
+  std::vector<int64_t> codes;
+  Tensor mem, cbuf, mem2, kv, sample, dx, dh, dqkv, da, dy, dq, dm, eps;
+
+  Impl(const std::string& dir, Backend& backend, uint64_t seed) : cfg(PolicyConfig::load(dir)), be(backend), rng(seed) {
+    engine::WeightStore store(dir);
+    std::map<std::string, Tensor> m;
+    for (const auto& [name, shape] : cfg.tensors()) {
+      Tensor t = store.read(name, shape);
+      for (int64_t i = 0; i < t.size(); ++i) {
+        if (!std::isfinite(t.data()[i])) {
+          throw Error(store.dir() + "/model.safetensors: tensor " + name + ": element " + std::to_string(i) +
+                      " is not finite (" + std::to_string(t.data()[i]) + ")");
+        }
+      }
+      m.emplace(name, std::move(t));
+    }
+    fingerprint = hash64(cfg.to_json().data(), cfg.to_json().size(), store.content_hash());
+    Weights w(std::move(m));
+    build(w);
+  }
+
+  void build(Weights& w) {
+    const auto& o = cfg.obs;
+    T = o.frames;
+    P = o.tokens_per_frame();
+    N = T * P;
+    D = o.token_dim;
+    E = cfg.trunk.d_model;
+    R = cfg.trunk.out_dim();
+    Hm = cfg.trunk.mlp_hidden;
+    {
+      Lin in = w.lin("trunk.input");
+      const int64_t g = o.goal_width();
+      if (g > 0) in_goal = columns(in.w, 0, g);
+      in_feat = columns(in.w, g, D);
+      if (o.proprio_dim > 0) in_prop = columns(in.w, g + D, o.proprio_dim);
+      in_b = std::move(in.b);
+    }
+    pos = w.take("trunk.pos_embed");
+    for (int64_t l = 0; l < cfg.trunk.layers; ++l) {
+      const std::string p = "trunk.blocks." + std::to_string(l);
+      blocks.push_back({w.norm(p + ".ln_1"), w.norm(p + ".ln_2"), w.lin(p + ".attn.c_attn"), w.lin(p + ".attn.c_proj"),
+                        w.lin(p + ".mlp.c_fc"), w.lin(p + ".mlp.c_proj")});
+    }
+    if (cfg.trunk.final_norm) ln_f = w.norm("trunk.ln_f");
+    if (cfg.trunk.output_dim > 0) lm_head = w.lin("trunk.lm_head", false);
+
+    feats = Tensor({N, D});
+    if (o.proprio_dim > 0) {
+      prop = Tensor({T, o.proprio_dim});
+      prop_rows = Tensor({T, E});
+    }
+    if (o.goal != GoalKind::kNone) goal_rows = Tensor({P, E});
+    x = Tensor({N, E});
+    h = Tensor({N, E});
+    qkv = Tensor({N, 3 * E});
+    att = Tensor({N, E});
+    y = Tensor({N, E});
+    mlp = Tensor({N, Hm});
+    out = Tensor({N, R});
+    be.reserve_attention(1, cfg.trunk.heads, N);
+    actions_n = Tensor({cfg.action.chunk, cfg.action.dim});
+    actions = Tensor({cfg.action.chunk, cfg.action.dim});
+
+    if (cfg.head == HeadKind::kVqBet) build_vqbet(w);
+    else build_diffusion(w);
+  }
+
+  void build_vqbet(Weights& w) {
+    const auto& v = cfg.vqbet;
+    int64_t widest = R + v.codes;
+    auto widen = [&](const std::vector<Lin>& layers) {
+      for (const auto& l : layers) widest = std::max(widest, l.out);
+    };
+    if (v.sequential_select) {
+      bin1 = w.mlp("head.bin1", v.bin1_hidden.size());
+      bin2 = w.mlp("head.bin2", v.bin2_hidden.size());
+      widen(bin1);
+      widen(bin2);
+    } else {
+      bin = w.mlp("head.bin", v.bin_hidden.size());
+      widen(bin);
+    }
+    offset = w.mlp("head.offset", v.offset_hidden.size());
+    for (size_t i = 0; i + 1 < offset.size(); ++i) widest = std::max(widest, offset[i].out);
+    codebooks = w.take("head.codebooks");
+    decoder = w.mlp("head.decoder", v.decoder_hidden.size());
+    widen(decoder);
+    mlp_a = Tensor({widest});
+    mlp_b = Tensor({widest});
+    bin2_in = Tensor({R + v.codes});
+    logits = Tensor({v.groups, v.codes});
+    offsum = Tensor({cfg.action.chunk * cfg.action.dim});
+    latent = Tensor({v.latent});
+    codes.assign(static_cast<size_t>(v.groups), 0);
+  }
+
+  void build_diffusion(Weights& w) {
+    const auto& d = cfg.diffusion;
+    const int64_t Dd = d.d_model, H = d.horizon, A = cfg.action.dim;
+    input_emb = w.lin("head.input_emb");
+    pos_emb = w.take("head.pos_emb");
+    time_pos = w.take("head.time_pos_emb");
+    if (d.cond_obs_emb) cond_obs = w.lin("head.cond_obs_emb");
+    if (d.cond_mlp) {
+      cond0 = w.lin("head.cond_encoder.0");
+      cond1 = w.lin("head.cond_encoder.1");
+    }
+    for (int64_t l = 0; l < d.layers; ++l) {
+      const std::string p = "head.layers." + std::to_string(l);
+      dlayers.push_back({w.norm(p + ".norm1"), w.norm(p + ".norm2"), w.norm(p + ".norm3"), w.lin(p + ".self_attn.qkv"),
+                         w.lin(p + ".self_attn.out"), w.lin(p + ".cross_attn.q"), w.lin(p + ".cross_attn.kv"),
+                         w.lin(p + ".cross_attn.out"), w.lin(p + ".ff1"), w.lin(p + ".ff2")});
+    }
+    dln_f = w.norm("head.ln_f");
+    dhead = w.lin("head.head");
+    ac = alphas_cumprod(d.train_steps);
+
+    const int64_t M = 1 + N;  // memory: time token, then the trunk's tokens
+    mem = Tensor({N, Dd});
+    cbuf = Tensor({std::max(N, d.train_steps), 4 * Dd});
+    mem2 = Tensor({std::max(N, d.train_steps), Dd});
+    kv = Tensor({d.layers, M, 2 * Dd});
+    sample = Tensor({H, A});
+    dx = Tensor({H, Dd});
+    dh = Tensor({H, Dd});
+    dqkv = Tensor({H, 3 * Dd});
+    da = Tensor({H, Dd});
+    dy = Tensor({H, Dd});
+    dq = Tensor({H, Dd});
+    dm = Tensor({H, d.mlp_hidden});
+    eps = Tensor({H, A});
+    be.reserve_attention(1, std::max(cfg.trunk.heads, d.heads), std::max(N, M));
+    if (d.causal_attn) {
+      cross_allowed.assign(static_cast<size_t>(H * M), 0);
+      for (int64_t t = 0; t < H; ++t) {
+        cross_allowed[static_cast<size_t>(t * M)] = 1;
+        for (int64_t j = 0; j < N; ++j) cross_allowed[static_cast<size_t>(t * M + 1 + j)] = (j / P) <= t ? 1 : 0;
+      }
+    }
+    // The time token's memory row, then its cross-attention keys and values,
+    // for every timestep.
+    const int64_t S = d.train_steps, half = Dd / 2;
+    Tensor te({S, Dd});
+    const float step = -static_cast<float>(std::log(10000.0) / static_cast<double>(half - 1));
+    for (int64_t t = 0; t < S; ++t) {
+      for (int64_t k = 0; k < half; ++k) {
+        const float a = static_cast<float>(t) * std::exp(static_cast<float>(k) * step);
+        te.data()[t * Dd + k] = std::sin(a) + time_pos.data()[k];
+        te.data()[t * Dd + half + k] = std::cos(a) + time_pos.data()[half + k];
+      }
+    }
+    const float* tm = te.data();
+    if (d.cond_mlp) {
+      be.linear(te.data(), S, Dd, Dd, cond0.w.data(), cond0.bias(), 4 * Dd, cbuf.data(), 4 * Dd, Activation::kMish);
+      be.linear(cbuf.data(), S, 4 * Dd, 4 * Dd, cond1.w.data(), cond1.bias(), Dd, mem2.data(), Dd);
+      tm = mem2.data();
+    }
+    time_kv = Tensor({d.layers, S, 2 * Dd});
+    for (int64_t l = 0; l < d.layers; ++l) {
+      const Lin& k = dlayers[static_cast<size_t>(l)].ckv;
+      be.linear(tm, S, Dd, Dd, k.w.data(), k.bias(), 2 * Dd, time_kv.data() + l * S * 2 * Dd, 2 * Dd);
+    }
+  }
+
+  // ---- helpers counting executed work ----
+  void linear(const float* xin, int64_t M, int64_t K, int64_t ldx, const float* W, const float* b, int64_t Nout,
+              float* yout, int64_t ldy, Activation act = Activation::kNone) {
+    be.linear(xin, M, K, ldx, W, b, Nout, yout, ldy, act);
+    flops += 2.0 * static_cast<double>(M) * static_cast<double>(K) * static_cast<double>(Nout);
+  }
+  void lin(const Lin& l, const float* xin, int64_t M, float* yout, Activation act = Activation::kNone) {
+    linear(xin, M, l.in, l.in, l.w.data(), l.bias(), l.out, yout, l.out, act);
+  }
+  void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v, int64_t ldv, int64_t Tq,
+                 int64_t Tk, int64_t heads, int64_t dim, const AttentionMask& mask, float* o, int64_t ldo) {
+    const int64_t hd = dim / heads;
+    be.attention(q, ldq, k, ldk, v, ldv, 1, Tq, Tk, heads, hd, 1.0f / std::sqrt(static_cast<float>(hd)), mask, o, ldo);
+    double keys = 0;
+    for (int64_t i = 0; i < Tq; ++i) keys += static_cast<double>(mask.key_end(i, Tk));
+    flops += 4.0 * keys * static_cast<double>(dim);
+  }
+
+  // Runs the MLP (ReLU between layers) on one row; returns the output.
+  const float* run_mlp(const std::vector<Lin>& layers, const float* in, size_t count) {
+    const float* cur = in;
+    float* bufs[2] = {mlp_a.data(), mlp_b.data()};
+    for (size_t i = 0; i < count; ++i) {
+      float* dst = bufs[i % 2];
+      lin(layers[i], cur, 1, dst, i + 1 < layers.size() ? Activation::kRelu : Activation::kNone);
+      cur = dst;
+    }
+    return cur;
+  }
+
+  int64_t choose(const float* l, int64_t C, const SampleOptions& opt) {
+    if (opt.argmax) {
+      int64_t best = 0;
+      for (int64_t c = 1; c < C; ++c) {
+        if (l[c] > l[best]) best = c;
+      }
+      return best;
+    }
+    const double inv_t = 1.0 / opt.temperature;
+    double mx = -std::numeric_limits<double>::infinity();
+    for (int64_t c = 0; c < C; ++c) mx = std::max(mx, static_cast<double>(l[c]) * inv_t);
+    double sum = 0;
+    for (int64_t c = 0; c < C; ++c) sum += std::exp(static_cast<double>(l[c]) * inv_t - mx);
+    double u = std::generate_canonical<double, 53>(rng) * sum;
+    for (int64_t c = 0; c < C; ++c) {
+      u -= std::exp(static_cast<double>(l[c]) * inv_t - mx);
+      if (u < 0) return c;
+    }
+    return C - 1;
+  }
+
+  float normal() {
+    // Box-Muller on the standard (portable) mt19937_64 stream.
+    const double u1 = 1.0 - std::generate_canonical<double, 53>(rng);
+    const double u2 = std::generate_canonical<double, 53>(rng);
+    return static_cast<float>(std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * M_PI * u2));
+  }
+
+  // Trunk over the window; returns the output rows (all N, or only the last
+  // when `last_only`).
+  const float* trunk(const PolicyInput& in, bool last_only) {
+    const auto& o = cfg.obs;
+    const int64_t pad = T - in.frames;
+    for (int64_t t = 0; t < T; ++t) {
+      const int64_t src = std::max<int64_t>(0, t - pad);
+      std::memcpy(feats.data() + t * P * D, in.features + src * P * D, static_cast<size_t>(P * D) * sizeof(float));
+      if (o.proprio_dim > 0) {
+        std::memcpy(prop.data() + t * o.proprio_dim, in.proprio + src * o.proprio_dim,
+                    static_cast<size_t>(o.proprio_dim) * sizeof(float));
+      }
+    }
+    linear(feats.data(), N, D, D, in_feat.data(), in_b.data(), E, x.data(), E);
+    if (o.goal == GoalKind::kImage) {
+      linear(in.goal, P, D, D, in_goal.data(), nullptr, E, goal_rows.data(), E);
+      be.add_rows(x.data(), N, E, E, goal_rows.data(), E, 1, P);
+    } else if (o.goal == GoalKind::kVector) {
+      linear(in.goal, 1, o.goal_dim, o.goal_dim, in_goal.data(), nullptr, E, goal_rows.data(), E);
+      be.add_rows(x.data(), N, E, E, goal_rows.data(), E, 1, 1);
+    }
+    if (o.proprio_dim > 0) {
+      linear(prop.data(), T, o.proprio_dim, o.proprio_dim, in_prop.data(), nullptr, E, prop_rows.data(), E);
+      be.add_rows(x.data(), N, E, E, prop_rows.data(), E, P, T);
+    }
+    be.add_rows(x.data(), N, E, E, pos.data(), E, 1, N);
+
+    AttentionMask mask;
+    mask.frame_tokens = P;
+    mask.kind = cfg.trunk.mask == TrunkMask::kBlockCausal   ? AttentionMask::Kind::kBlockCausal
+                : cfg.trunk.mask == TrunkMask::kTokenCausal ? AttentionMask::Kind::kTokenCausal
+                                                            : AttentionMask::Kind::kNone;
+    const float eps_ln = static_cast<float>(cfg.trunk.eps);
+    const int64_t L = static_cast<int64_t>(blocks.size());
+    const auto act = cfg.trunk.activation;
+    if (L > 0) be.layernorm(x.data(), N, E, E, blocks[0].ln1.g.data(), blocks[0].ln1.b.data(), eps_ln, h.data(), E);
+    for (int64_t l = 0; l < L; ++l) {
+      const Block& b = blocks[static_cast<size_t>(l)];
+      const bool prune = last_only && l == L - 1;
+      if (!prune) {
+        lin(b.qkv, h.data(), N, qkv.data());
+        attention(qkv.data(), 3 * E, qkv.data() + E, 3 * E, qkv.data() + 2 * E, 3 * E, N, N, cfg.trunk.heads, E, mask,
+                  att.data(), E);
+        lin(b.proj, att.data(), N, y.data());
+        be.add_scaled_layernorm(x.data(), N, E, E, y.data(), E, nullptr, b.ln2.g.data(), b.ln2.b.data(), eps_ln,
+                                h.data(), E);
+        lin(b.fc, h.data(), N, mlp.data(), act);
+        lin(b.cproj, mlp.data(), N, y.data());
+        if (l + 1 < L) {
+          const Block& nb = blocks[static_cast<size_t>(l + 1)];
+          be.add_scaled_layernorm(x.data(), N, E, E, y.data(), E, nullptr, nb.ln1.g.data(), nb.ln1.b.data(), eps_ln,
+                                  h.data(), E);
+        } else {
+          be.add_scaled(x.data(), N, E, E, y.data(), E, nullptr);
+        }
+      } else {
+        // Keys and values of every token; the query and everything after it
+        // for the last token only.
+        linear(h.data(), N, E, E, b.qkv.w.data() + E * E, b.qkv.b.data() + E, 2 * E, qkv.data() + E, 3 * E);
+        float* q_last = qkv.data() + (N - 1) * 3 * E;
+        linear(h.data() + (N - 1) * E, 1, E, E, b.qkv.w.data(), b.qkv.b.data(), E, q_last, 3 * E);
+        AttentionMask m1 = mask;
+        m1.query_offset = N - 1;
+        attention(q_last, 3 * E, qkv.data() + E, 3 * E, qkv.data() + 2 * E, 3 * E, 1, N, cfg.trunk.heads, E, m1,
+                  att.data(), E);
+        float* x_last = x.data() + (N - 1) * E;
+        lin(b.proj, att.data(), 1, y.data());
+        be.add_scaled_layernorm(x_last, 1, E, E, y.data(), E, nullptr, b.ln2.g.data(), b.ln2.b.data(), eps_ln,
+                                h.data(), E);
+        lin(b.fc, h.data(), 1, mlp.data(), act);
+        lin(b.cproj, mlp.data(), 1, y.data());
+        be.add_scaled(x_last, 1, E, E, y.data(), E, nullptr);
+      }
+    }
+    const int64_t rows = last_only ? 1 : N;
+    const float* src = last_only ? x.data() + (N - 1) * E : x.data();
+    if (cfg.trunk.final_norm) {
+      be.layernorm(src, rows, E, E, ln_f.g.data(), ln_f.b.data(), eps_ln, h.data(), E);
+      src = h.data();
+    }
+    if (cfg.trunk.output_dim > 0) {
+      lin(lm_head, src, rows, out.data());
+      src = out.data();
+    }
+    return src;
+  }
+
+  void unnormalize(const float* n, int64_t rows) {
+    const int64_t A = cfg.action.dim;
+    for (int64_t r = 0; r < rows; ++r) {
+      for (int64_t a = 0; a < A; ++a) {
+        actions.data()[r * A + a] =
+            (n[r * A + a] - cfg.action.offset[static_cast<size_t>(a)]) / cfg.action.scale[static_cast<size_t>(a)];
+      }
+    }
+  }
+
+  PolicyOutput vqbet_head(const float* r, const PolicyInput& in, const SampleOptions& opt) {
+    const auto& v = cfg.vqbet;
+    const int64_t C = v.codes, G = v.groups, WA = cfg.action.chunk * cfg.action.dim;
+    if (v.sequential_select) {
+      const float* l1 = run_mlp(bin1, r, bin1.size());
+      std::memcpy(logits.data(), l1, static_cast<size_t>(C) * sizeof(float));
+      codes[0] = in.codes != nullptr ? in.codes[0] : choose(logits.data(), C, opt);
+      std::memcpy(bin2_in.data(), r, static_cast<size_t>(R) * sizeof(float));
+      std::fill(bin2_in.data() + R, bin2_in.data() + R + C, 0.0f);
+      bin2_in.data()[R + codes[0]] = 1.0f;
+      const float* l2 = run_mlp(bin2, bin2_in.data(), bin2.size());
+      std::memcpy(logits.data() + C, l2, static_cast<size_t>(C) * sizeof(float));
+      codes[1] = in.codes != nullptr ? in.codes[1] : choose(logits.data() + C, C, opt);
+    } else {
+      const float* l = run_mlp(bin, r, bin.size());
+      std::memcpy(logits.data(), l, static_cast<size_t>(G * C) * sizeof(float));
+      for (int64_t g = 0; g < G; ++g) {
+        codes[static_cast<size_t>(g)] = in.codes != nullptr ? in.codes[g] : choose(logits.data() + g * C, C, opt);
+      }
+    }
+    // Offsets: the hidden layers, then only the chosen (group, code) rows.
+    const float* hid = run_mlp(offset, r, offset.size() - 1);
+    const Lin& last = offset.back();
+    std::fill(offsum.data(), offsum.data() + WA, 0.0f);
+    std::fill(latent.data(), latent.data() + v.latent, 0.0f);
+    float* tmp = actions_n.data();
+    for (int64_t g = 0; g < G; ++g) {
+      const int64_t c = codes[static_cast<size_t>(g)];
+      const int64_t row0 = (g * C + c) * WA;
+      linear(hid, 1, last.in, last.in, last.w.data() + row0 * last.in, last.b.data() + row0, WA, tmp, WA);
+      for (int64_t i = 0; i < WA; ++i) offsum.data()[i] += tmp[i];
+      const float* code = codebooks.data() + (g * C + c) * v.latent;
+      for (int64_t i = 0; i < v.latent; ++i) latent.data()[i] += code[i];
+    }
+    const float* dec = run_mlp(decoder, latent.data(), decoder.size());
+    const float s = static_cast<float>(v.act_scale);
+    for (int64_t i = 0; i < WA; ++i) actions_n.data()[i] = dec[i] * s + offsum.data()[i];
+    unnormalize(actions_n.data(), cfg.action.chunk);
+    PolicyOutput outp;
+    outp.actions = actions.data();
+    outp.chunk = cfg.action.chunk;
+    outp.dim = cfg.action.dim;
+    outp.code_logits = logits.data();
+    outp.codes = codes.data();
+    outp.groups = G;
+    outp.codes_per_group = C;
+    return outp;
+  }
+
+  void denoise(int64_t t) {
+    const auto& d = cfg.diffusion;
+    const int64_t Dd = d.d_model, H = d.horizon, A = cfg.action.dim, M = 1 + N;
+    const float e = static_cast<float>(d.eps);
+    lin(input_emb, sample.data(), H, dx.data());
+    be.add_rows(dx.data(), H, Dd, Dd, pos_emb.data(), Dd, 1, H);
+    AttentionMask self_mask, cross_mask;
+    if (d.causal_attn) {
+      self_mask.kind = AttentionMask::Kind::kTokenCausal;
+      cross_mask.kind = AttentionMask::Kind::kExplicit;
+      cross_mask.allowed = cross_allowed.data();
+    }
+    const int64_t L = static_cast<int64_t>(dlayers.size());
+    be.layernorm(dx.data(), H, Dd, Dd, dlayers[0].n1.g.data(), dlayers[0].n1.b.data(), e, dh.data(), Dd);
+    for (int64_t l = 0; l < L; ++l) {
+      const DLayer& ly = dlayers[static_cast<size_t>(l)];
+      float* kvl = kv.data() + l * M * 2 * Dd;
+      be.copy(kvl, time_kv.data() + (l * d.train_steps + t) * 2 * Dd, 2 * Dd);
+      lin(ly.qkv, dh.data(), H, dqkv.data());
+      attention(dqkv.data(), 3 * Dd, dqkv.data() + Dd, 3 * Dd, dqkv.data() + 2 * Dd, 3 * Dd, H, H, d.heads, Dd,
+                self_mask, da.data(), Dd);
+      lin(ly.out, da.data(), H, dy.data());
+      be.add_scaled_layernorm(dx.data(), H, Dd, Dd, dy.data(), Dd, nullptr, ly.n2.g.data(), ly.n2.b.data(), e,
+                              dh.data(), Dd);
+      lin(ly.cq, dh.data(), H, dq.data());
+      attention(dq.data(), Dd, kvl, 2 * Dd, kvl + Dd, 2 * Dd, H, M, d.heads, Dd, cross_mask, da.data(), Dd);
+      lin(ly.cout, da.data(), H, dy.data());
+      be.add_scaled_layernorm(dx.data(), H, Dd, Dd, dy.data(), Dd, nullptr, ly.n3.g.data(), ly.n3.b.data(), e,
+                              dh.data(), Dd);
+      lin(ly.ff1, dh.data(), H, dm.data(), Activation::kGeluExact);
+      lin(ly.ff2, dm.data(), H, dy.data());
+      if (l + 1 < L) {
+        const DLayer& nx = dlayers[static_cast<size_t>(l + 1)];
+        be.add_scaled_layernorm(dx.data(), H, Dd, Dd, dy.data(), Dd, nullptr, nx.n1.g.data(), nx.n1.b.data(), e,
+                                dh.data(), Dd);
+      } else {
+        be.add_scaled(dx.data(), H, Dd, Dd, dy.data(), Dd, nullptr);
+      }
+    }
+    be.layernorm(dx.data(), H, Dd, Dd, dln_f.g.data(), dln_f.b.data(), e, dh.data(), Dd);
+    lin(dhead, dh.data(), H, eps.data());
+    (void)A;
+  }
+
+  PolicyOutput diffusion_head(const float* trunk_out, const PolicyInput& in, const SampleOptions& opt) {
+    const auto& d = cfg.diffusion;
+    const int64_t Dd = d.d_model, H = d.horizon, A = cfg.action.dim, M = 1 + N;
+    const float* m = trunk_out;
+    if (d.cond_obs_emb) {
+      lin(cond_obs, m, N, mem.data());
+      m = mem.data();
+    }
+    if (d.cond_mlp) {
+      lin(cond0, m, N, cbuf.data(), Activation::kMish);
+      lin(cond1, cbuf.data(), N, mem2.data());
+      m = mem2.data();
+    }
+    for (int64_t l = 0; l < d.layers; ++l) {
+      const Lin& k = dlayers[static_cast<size_t>(l)].ckv;
+      linear(m, N, Dd, Dd, k.w.data(), k.bias(), 2 * Dd, kv.data() + (l * M + 1) * 2 * Dd, 2 * Dd);
+    }
+    const SchedulerKind kind = opt.scheduler >= 0 ? static_cast<SchedulerKind>(opt.scheduler) : d.scheduler;
+    const int64_t steps = opt.steps > 0 ? opt.steps : d.inference_steps;
+    const int64_t ratio = d.train_steps / steps;
+    const int64_t n = H * A;
+    float* s = sample.data();
+    for (int64_t i = 0; i < n; ++i) s[i] = in.noise != nullptr ? in.noise[i] : normal();
+    for (int64_t k = 0; k < steps; ++k) {
+      const int64_t t = (steps - 1 - k) * ratio;
+      denoise(t);
+      const int64_t prev = t - ratio;
+      const float a_t = ac[static_cast<size_t>(t)];
+      const float a_prev = prev >= 0 ? ac[static_cast<size_t>(prev)] : 1.0f;
+      const float b_t = 1.0f - a_t;
+      const float sb = std::sqrt(b_t), sa = std::sqrt(a_t), sap = std::sqrt(a_prev);
+      const float cur_alpha = a_t / a_prev, cur_beta = 1.0f - cur_alpha;
+      const float c0 = sap * cur_beta / b_t, c1 = std::sqrt(cur_alpha) * (1.0f - a_prev) / b_t;
+      const float sd = std::sqrt(std::max((1.0f - a_prev) / (1.0f - a_t) * cur_beta, 1e-20f));
+      const float* noise_k = in.noise != nullptr ? in.noise + (1 + k) * n : nullptr;
+      for (int64_t i = 0; i < n; ++i) {
+        const float e = eps.data()[i];
+        float x0 = (s[i] - sb * e) / sa;
+        if (d.clip_sample) x0 = std::min(1.0f, std::max(-1.0f, x0));
+        if (kind == SchedulerKind::kDdim) {
+          s[i] = sap * x0 + std::sqrt(1.0f - a_prev) * e;
+        } else {
+          float v = c0 * x0 + c1 * s[i];
+          if (t > 0) v += sd * (noise_k != nullptr ? noise_k[i] : normal());
+          s[i] = v;
+        }
+      }
+    }
+    unnormalize(s + d.action_start * A, cfg.action.chunk);
+    PolicyOutput outp;
+    outp.actions = actions.data();
+    outp.chunk = cfg.action.chunk;
+    outp.dim = A;
+    return outp;
+  }
+
+  void check(const PolicyInput& in, const SampleOptions& opt) const {
+    const auto& o = cfg.obs;
+    const std::string who = "policy " + cfg.policy_id + ": ";
+    if (in.features == nullptr) throw Error(who + "features missing");
+    if (in.frames < 1 || in.frames > T) {
+      throw Error(who + "features: expected 1.." + std::to_string(T) + " frames, got " + std::to_string(in.frames));
+    }
+    auto finite = [&](const float* p, int64_t n, const char* what) {
+      for (int64_t i = 0; i < n; ++i) {
+        if (!std::isfinite(p[i])) {
+          throw Error(who + what + ": element " + std::to_string(i) + " is not finite (" + std::to_string(p[i]) + ")");
+        }
+      }
+    };
+    finite(in.features, in.frames * P * D, "features");
+    if (o.goal != GoalKind::kNone) {
+      if (in.goal == nullptr) throw Error(who + "goal-conditioned (" + to_string(o.goal) + " goal) but no goal given");
+      finite(in.goal, o.goal_width() * (o.goal == GoalKind::kImage ? P : 1), "goal");
+    }
+    if (o.proprio_dim > 0) {
+      if (in.proprio == nullptr) {
+        throw Error(who + "needs proprio [" + std::to_string(in.frames) + ", " + std::to_string(o.proprio_dim) +
+                    "] but none given");
+      }
+      finite(in.proprio, in.frames * o.proprio_dim, "proprio");
+    }
+    if (cfg.head == HeadKind::kVqBet && in.codes != nullptr) {
+      for (int64_t g = 0; g < cfg.vqbet.groups; ++g) {
+        if (in.codes[g] < 0 || in.codes[g] >= cfg.vqbet.codes) {
+          throw Error(who + "codes[" + std::to_string(g) + "]: expected 0.." + std::to_string(cfg.vqbet.codes - 1) +
+                      ", got " + std::to_string(in.codes[g]));
+        }
+      }
+    }
+    if (cfg.head == HeadKind::kVqBet && !opt.argmax && !(opt.temperature > 0 && std::isfinite(opt.temperature))) {
+      throw Error(who + "temperature: expected > 0, got " + std::to_string(opt.temperature));
+    }
+    if (cfg.head == HeadKind::kDiffusion && (opt.steps < 0 || opt.steps > cfg.diffusion.train_steps)) {
+      throw Error(who + "diffusion steps: expected 1.." + std::to_string(cfg.diffusion.train_steps) + " (0: " +
+                  std::to_string(cfg.diffusion.inference_steps) + "), got " + std::to_string(opt.steps));
+    }
+  }
+};
+
+Policy::Policy(const std::string& dir, Backend& backend, uint64_t seed)
+    : impl_(std::make_unique<Impl>(dir, backend, seed)) {}
+Policy::~Policy() = default;
+
+PolicyOutput Policy::run(const PolicyInput& in, const SampleOptions& options) {
+  impl_->check(in, options);
+  impl_->flops = 0;
+  const bool vq = impl_->cfg.head == HeadKind::kVqBet;
+  const float* r = impl_->trunk(in, vq);
+  return vq ? impl_->vqbet_head(r, in, options) : impl_->diffusion_head(r, in, options);
+}
+
+void Policy::reseed(uint64_t seed) noexcept { impl_->rng.seed(seed); }
+const PolicyConfig& Policy::config() const noexcept { return impl_->cfg; }
+uint64_t Policy::fingerprint() const noexcept { return impl_->fingerprint; }
+double Policy::last_run_flops() const noexcept { return impl_->flops; }
+
+double Policy::dense_flops(const SampleOptions& options) const {
+  const auto& c = impl_->cfg;
+  const double N = static_cast<double>(impl_->N), E = static_cast<double>(c.trunk.d_model);
+  const double Hm = static_cast<double>(c.trunk.mlp_hidden), R = static_cast<double>(c.trunk.out_dim());
+  double f = 2 * N * static_cast<double>(c.obs.input_dim()) * E;
+  f += static_cast<double>(c.trunk.layers) * (2 * N * E * 3 * E + 4 * N * N * E + 2 * N * E * E + 4 * N * E * Hm);
+  if (c.trunk.output_dim > 0) f += 2 * N * E * R;
+  auto mlp = [](double in, const std::vector<int64_t>& hidden, double out) {
+    double s = 0, prev = in;
+    for (int64_t h : hidden) s += 2 * prev * static_cast<double>(h), prev = static_cast<double>(h);
+    return s + 2 * prev * out;
+  };
+  if (c.head == HeadKind::kVqBet) {
+    const auto& v = c.vqbet;
+    const double WA = static_cast<double>(c.action.chunk * c.action.dim);
+    f += v.sequential_select ? mlp(R, v.bin1_hidden, static_cast<double>(v.codes)) +
+                                   mlp(R + static_cast<double>(v.codes), v.bin2_hidden, static_cast<double>(v.codes))
+                             : mlp(R, v.bin_hidden, static_cast<double>(v.groups * v.codes));
+    f += mlp(R, v.offset_hidden, static_cast<double>(v.groups * v.codes) * WA);
+    f += mlp(static_cast<double>(v.latent), v.decoder_hidden, WA);
+  } else {
+    const auto& d = c.diffusion;
+    const double D = static_cast<double>(d.d_model), H = static_cast<double>(d.horizon), A = static_cast<double>(c.action.dim);
+    const double M = N + 1, Dm = static_cast<double>(d.mlp_hidden);
+    if (d.cond_obs_emb) f += 2 * N * R * D;
+    if (d.cond_mlp) f += 2 * N * D * 4 * D * 2;
+    f += static_cast<double>(d.layers) * 2 * N * D * 2 * D;
+    const double steps = static_cast<double>(options.steps > 0 ? options.steps : d.inference_steps);
+    const double per_step = 2 * H * A * D +
+                            static_cast<double>(d.layers) * (2 * H * D * 3 * D + 4 * H * H * D + 2 * H * D * D +
+                                                             2 * H * D * D + 4 * H * M * D + 2 * H * D * D + 4 * H * D * Dm) +
+                            2 * H * D * A;
+    f += steps * per_step;
+  }
+  return f;
+}
+
+void write_random_policy(const std::string& dir, const PolicyConfig& config, uint64_t seed) {
+  PolicyConfig c = config;
+  c.random_weights = true;
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<float> nd(0.0f, 1.0f);
+  std::vector<std::pair<std::string, Tensor>> owned;
+  for (const auto& [name, shape] : c.tensors()) {
+    Tensor t(shape);
+    const bool norm = name.find(".ln_") != std::string::npos || name.find(".norm") != std::string::npos ||
+                      name.find("ln_f") != std::string::npos;
+    const bool weight = name.size() > 7 && name.compare(name.size() - 7, 7, ".weight") == 0;
+    float* p = t.data();
+    if (norm) {
+      std::fill(p, p + t.size(), weight ? 1.0f : 0.0f);
+    } else if (shape.size() >= 2 && name != "head.codebooks") {
+      const float s = 1.0f / std::sqrt(static_cast<float>(shape.back()));
+      for (int64_t i = 0; i < t.size(); ++i) p[i] = nd(rng) * s;
+    } else {
+      const float s = name == "head.codebooks" ? 1.0f : 0.02f;
+      for (int64_t i = 0; i < t.size(); ++i) p[i] = nd(rng) * s;
+    }
+    owned.emplace_back(name, std::move(t));
+  }
+  std::vector<std::pair<std::string, const Tensor*>> refs;
+  for (const auto& [n, t] : owned) refs.emplace_back(n, &t);
+  std::error_code ec;
+  std::filesystem::create_directories(dir, ec);
+  {
+    std::ofstream f(dir + "/config.json");
+    if (!f) throw Error(dir + "/config.json: cannot write");
+    f << c.to_json();
+  }
+  engine::write_safetensors(dir + "/model.safetensors", refs, {{"format", "pt"}, {"pp_random_weights", "true"}});
+}
+
+}  // namespace pp::models
