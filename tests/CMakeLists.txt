@@ -10,7 +10,8 @@ endif()
 add_executable(pp_test_peer peer.cpp)
 target_link_libraries(pp_test_peer PRIVATE pp_tool_common)
 
-add_executable(pp_tests support.cpp alloc_counter.cpp test_dds.cpp test_config.cpp test_tools.cpp test_engine.cpp test_vision.cpp test_camera_encoder.cpp)
+add_executable(pp_tests support.cpp alloc_counter.cpp test_dds.cpp test_config.cpp test_tools.cpp test_engine.cpp test_vision.cpp test_camera_encoder.cpp
+  test_policy.cpp)
 target_link_libraries(pp_tests PRIVATE pp::dds pp::msgs pp::config pp::log pp::util pp::engine pp::models pp::vision pp::camera_encoder
   pp::camera_encoder_config pp::policy_trunk_config pp::franka_bridge_config
   GTest::gtest GTest::gtest_main pp::warnings)
@@ -21,8 +22,9 @@ target_compile_definitions(pp_tests PRIVATE
   PP_TEST_DEMO="$<TARGET_FILE:pp_loopback_demo>"
   PP_TEST_PP_ENCODE="$<TARGET_FILE:pp_encode>"
   PP_TEST_CAMERA_ENCODER="$<TARGET_FILE:pp_camera_encoder_main>"
+  PP_TEST_POLICY_RUN="$<TARGET_FILE:pp_policy_run>"
   PP_TEST_SOURCE_DIR="${PP_SOURCE_DIR}")
-add_dependencies(pp_tests pp_test_peer ppctl pp_loopback_demo pp_encode pp_camera_encoder_main)
+add_dependencies(pp_tests pp_test_peer ppctl pp_loopback_demo pp_encode pp_camera_encoder_main pp_policy_run)
 if(PP_HAVE_FASTDDS_INTEROP)
   target_compile_definitions(pp_tests PRIVATE PP_TEST_FASTDDS_LISTEN="$<TARGET_FILE:pp_fastdds_listen>")
   add_dependencies(pp_tests pp_fastdds_listen)

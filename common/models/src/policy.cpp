@@ -613,26 +613,27 @@ struct Policy::Impl {
 
   void check(const PolicyInput& in, const SampleOptions& opt) const {
     const auto& o = cfg.obs;
-    const std::string who = "policy " + cfg.policy_id + ": ";
-    if (in.features == nullptr) throw Error(who + "features missing");
+    // Messages are built only on failure: the checks run on every inference.
+    const auto who = [this] { return "policy " + cfg.policy_id + ": "; };
+    if (in.features == nullptr) throw Error(who() + "features missing");
     if (in.frames < 1 || in.frames > T) {
-      throw Error(who + "features: expected 1.." + std::to_string(T) + " frames, got " + std::to_string(in.frames));
+      throw Error(who() + "features: expected 1.." + std::to_string(T) + " frames, got " + std::to_string(in.frames));
     }
     auto finite = [&](const float* p, int64_t n, const char* what) {
       for (int64_t i = 0; i < n; ++i) {
         if (!std::isfinite(p[i])) {
-          throw Error(who + what + ": element " + std::to_string(i) + " is not finite (" + std::to_string(p[i]) + ")");
+          throw Error(who() + what + ": element " + std::to_string(i) + " is not finite (" + std::to_string(p[i]) + ")");
         }
       }
     };
     finite(in.features, in.frames * P * D, "features");
     if (o.goal != GoalKind::kNone) {
-      if (in.goal == nullptr) throw Error(who + "goal-conditioned (" + to_string(o.goal) + " goal) but no goal given");
+      if (in.goal == nullptr) throw Error(who() + "goal-conditioned (" + to_string(o.goal) + " goal) but no goal given");
       finite(in.goal, o.goal_width() * (o.goal == GoalKind::kImage ? P : 1), "goal");
     }
     if (o.proprio_dim > 0) {
       if (in.proprio == nullptr) {
-        throw Error(who + "needs proprio [" + std::to_string(in.frames) + ", " + std::to_string(o.proprio_dim) +
+        throw Error(who() + "needs proprio [" + std::to_string(in.frames) + ", " + std::to_string(o.proprio_dim) +
                     "] but none given");
       }
       finite(in.proprio, in.frames * o.proprio_dim, "proprio");
@@ -640,16 +641,16 @@ struct Policy::Impl {
     if (cfg.head == HeadKind::kVqBet && in.codes != nullptr) {
       for (int64_t g = 0; g < cfg.vqbet.groups; ++g) {
         if (in.codes[g] < 0 || in.codes[g] >= cfg.vqbet.codes) {
-          throw Error(who + "codes[" + std::to_string(g) + "]: expected 0.." + std::to_string(cfg.vqbet.codes - 1) +
+          throw Error(who() + "codes[" + std::to_string(g) + "]: expected 0.." + std::to_string(cfg.vqbet.codes - 1) +
                       ", got " + std::to_string(in.codes[g]));
         }
       }
     }
     if (cfg.head == HeadKind::kVqBet && !opt.argmax && !(opt.temperature > 0 && std::isfinite(opt.temperature))) {
-      throw Error(who + "temperature: expected > 0, got " + std::to_string(opt.temperature));
+      throw Error(who() + "temperature: expected > 0, got " + std::to_string(opt.temperature));
     }
     if (cfg.head == HeadKind::kDiffusion && (opt.steps < 0 || opt.steps > cfg.diffusion.train_steps)) {
-      throw Error(who + "diffusion steps: expected 1.." + std::to_string(cfg.diffusion.train_steps) + " (0: " +
+      throw Error(who() + "diffusion steps: expected 1.." + std::to_string(cfg.diffusion.train_steps) + " (0: " +
                   std::to_string(cfg.diffusion.inference_steps) + "), got " + std::to_string(opt.steps));
     }
   }
