@@ -6,5 +6,6 @@ add_subdirectory(dds)      # pp::dds     RAII layer over the Cyclone DDS C API
 add_subdirectory(msgs)     # pp::msgs    topic registry, message helpers and checks
 add_subdirectory(config)   # pp::config  protobuf text configs, validation, overrides
 add_subdirectory(engine)   # pp::engine  tensors, safetensors, config.json, resampling, backend seam (CPU)
-add_subdirectory(models)   # pp::models  model definitions (DINOv2 family)
+add_subdirectory(models)   # pp::models  model definitions (DINOv2 family, the policy)
 add_subdirectory(vision)   # pp::vision  image preprocessing (resize, crop, normalise)
+add_subdirectory(service)  # pp::service DDS set-up from a service config, ServiceStatus reports

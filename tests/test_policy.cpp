@@ -68,10 +68,8 @@ float max_abs_diff(const float* a, const float* b, int64_t n) {
   return m;
 }
 
-class PolicyParity : public ::testing::TestWithParam<const char*> {};
-
-TEST_P(PolicyParity, MatchesTheReference) {
-  const std::string dir = policy_data(GetParam());
+void expect_parity(const char* name) {
+  const std::string dir = policy_data(name);
   for (int threads : {1, 2}) {
     auto be = pp::engine::make_cpu_backend(threads);
     Policy policy(dir, *be);
@@ -81,7 +79,7 @@ TEST_P(PolicyParity, MatchesTheReference) {
     const auto out = policy.run(input_of(io), opt);
     ASSERT_EQ(out.chunk * out.dim, io.expected_actions.size());
     EXPECT_LT(max_abs_diff(out.actions, io.expected_actions.data(), io.expected_actions.size()), 1e-4f)
-        << GetParam() << " threads " << threads;
+        << name << " threads " << threads;
     if (!io.expected_codes.empty()) {
       ASSERT_NE(out.codes, nullptr);
       EXPECT_LT(max_abs_diff(out.code_logits, io.expected_logits.data(), io.expected_logits.size()), 1e-4f);
@@ -94,10 +92,12 @@ TEST_P(PolicyParity, MatchesTheReference) {
 
 // Block-causal, full and token-causal masks; both heads; image and vector
 // goals; multi-view; proprio; the P = 1 global baseline; DDIM and DDPM.
-INSTANTIATE_TEST_SUITE_P(Goldens, PolicyParity,
-                         ::testing::Values("vqbet_block_causal", "vqbet_full_image_goal",
-                                           "vqbet_token_causal_vector_goal", "vqbet_global_p1", "diffusion_ddim",
-                                           "diffusion_ddpm"));
+TEST(PolicyParity, VqBetBlockCausalMultiViewProprio) { expect_parity("vqbet_block_causal"); }
+TEST(PolicyParity, VqBetFullMaskImageGoalSequentialSelect) { expect_parity("vqbet_full_image_goal"); }
+TEST(PolicyParity, VqBetTokenCausalVectorGoalExactGelu) { expect_parity("vqbet_token_causal_vector_goal"); }
+TEST(PolicyParity, VqBetGlobalTokenP1WithLmHead) { expect_parity("vqbet_global_p1"); }
+TEST(PolicyParity, DiffusionDdim10BlockCausal) { expect_parity("diffusion_ddim"); }
+TEST(PolicyParity, DiffusionDdpm100NoConditionMlp) { expect_parity("diffusion_ddpm"); }
 
 // A copy of a golden checkpoint whose config.json text is edited.
 std::string edited(const std::string& name, const std::string& from, const std::string& to) {

@@ -15,7 +15,7 @@ add_library(pp_camera_encoder STATIC src/camera.cpp src/opencv_cameras.cpp src/s
 
 add_library(pp::camera_encoder ALIAS pp_camera_encoder)
 target_include_directories(pp_camera_encoder PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(pp_camera_encoder PUBLIC pp::camera_encoder_config pp::vision pp::models pp::dds pp::msgs
+target_link_libraries(pp_camera_encoder PUBLIC pp::camera_encoder_config pp::vision pp::models pp::service pp::dds pp::msgs
   pp::log pp::util PRIVATE pp::opencv pp::warnings)
 
 add_executable(pp_camera_encoder_main src/main.cpp)

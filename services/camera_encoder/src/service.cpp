@@ -13,52 +13,15 @@
 #include "pp/log/log.hpp"
 #include "pp/models/dinov2.hpp"
 #include "pp/msgs/sample.hpp"
+#include "pp/msgs/tensor.hpp"
 #include "pp/msgs/types.hpp"
+#include "pp/service/service.hpp"
 #include "pp/util/checksum.hpp"
 #include "pp/util/error.hpp"
 #include "pp/util/stats.hpp"
 #include "pp/util/time.hpp"
 
 namespace pp::camera_encoder {
-
-namespace {
-
-uint16_t float_to_half(float f) {
-  uint32_t x;
-  std::memcpy(&x, &f, 4);
-  const uint32_t sign = (x >> 16) & 0x8000u;
-  int32_t exp = static_cast<int32_t>((x >> 23) & 0xffu) - 127 + 15;
-  uint32_t mant = x & 0x7fffffu;
-  if (((x >> 23) & 0xffu) == 0xffu) return static_cast<uint16_t>(sign | 0x7c00u | (mant ? 0x200u : 0u));
-  if (exp >= 31) return static_cast<uint16_t>(sign | 0x7c00u);  // overflow -> inf
-  if (exp <= 0) {
-    if (exp < -10) return static_cast<uint16_t>(sign);
-    mant |= 0x800000u;
-    const uint32_t shift = static_cast<uint32_t>(14 - exp);
-    uint32_t h = mant >> shift;
-    const uint32_t rem = mant & ((1u << shift) - 1), half = 1u << (shift - 1);
-    if (rem > half || (rem == half && (h & 1u))) ++h;
-    return static_cast<uint16_t>(sign | h);
-  }
-  uint32_t h = (static_cast<uint32_t>(exp) << 10) | (mant >> 13);
-  const uint32_t rem = mant & 0x1fffu;
-  if (rem > 0x1000u || (rem == 0x1000u && (h & 1u))) ++h;  // round to nearest even
-  return static_cast<uint16_t>(sign | h);
-}
-
-// Writes `n` floats as dtype into `dst` (bytes).
-void store(const float* src, size_t n, pp_msg_TensorDtype dtype, uint8_t* dst) {
-  if (dtype == pp_msg_TENSOR_DTYPE_F32) {
-    std::memcpy(dst, src, n * 4);
-  } else {
-    for (size_t i = 0; i < n; ++i) {
-      const uint16_t h = float_to_half(src[i]);
-      std::memcpy(dst + 2 * i, &h, 2);
-    }
-  }
-}
-
-}  // namespace
 
 struct EncoderService::Impl {
   config::CameraEncoderConfig cfg;
@@ -87,14 +50,15 @@ struct EncoderService::Impl {
   // statistics
   LatencyWindow lat_preprocess{1024}, lat_encode{1024}, lat_capture_to_publish{1024};
   RateMeter rate_out;
-  uint64_t published = 0, write_failures = 0, skew_waits = 0, bad_frames = 0, status_seq = 0;
+  uint64_t published = 0, write_failures = 0, skew_waits = 0, bad_frames = 0;
   std::string last_problem;
-  int64_t start_ns = wall_ns();
+  service::StatusReport report;
+  explicit Impl(const config::CameraEncoderConfig& c)
+      : cfg(c), report(c.identity().service_id(), "camera_encoder", c.identity().cell_id()) {}
 };
 
-EncoderService::EncoderService(const config::CameraEncoderConfig& cfg) : impl_(std::make_unique<Impl>()) {
+EncoderService::EncoderService(const config::CameraEncoderConfig& cfg) : impl_(std::make_unique<Impl>(cfg)) {
   Impl& m = *impl_;
-  m.cfg = cfg;
   const auto& enc = cfg.encoder();
   if (enc.backend() != "cpu") {
     throw ConfigError("encoder.backend: expected \"cpu\" (the CUDA backend is a later issue), got \"" + enc.backend() +
@@ -190,24 +154,9 @@ EncoderService::EncoderService(const config::CameraEncoderConfig& cfg) : impl_(s
     }
   }
 
-  dds::ParticipantOptions po;
-  po.domain_id = cfg.dds().domain_id();
-  po.partition = cfg.dds().partition();
-  po.cyclone_config = cfg.dds().cyclone_config();
-  po.name = cfg.identity().service_id();
-  m.participant = std::make_unique<dds::Participant>(po);
-  dds::EndpointOptions eo;
-  eo.max_sample_bytes = cfg.dds().max_sample_bytes();
-  dds::QosSpec fq = dds::profile("features");
-  for (const auto& o : cfg.dds().qos()) {
-    if (o.profile() == "features") {
-      if (o.has_depth()) fq.depth = static_cast<int32_t>(o.depth());
-      if (o.has_deadline_ms()) fq.deadline_ns = static_cast<int64_t>(o.deadline_ms() * 1e6);
-      if (o.has_lease_ms()) fq.lease_ns = static_cast<int64_t>(o.lease_ms() * 1e6);
-    } else {
-      dds::profile(o.profile());  // unknown names are config errors
-    }
-  }
+  m.participant = std::make_unique<dds::Participant>(service::participant_options(cfg.identity(), cfg.dds()));
+  const dds::EndpointOptions eo = service::endpoint_options(cfg.dds());
+  const dds::QosSpec fq = service::qos(cfg.dds(), "features");
   m.features_writer = std::make_unique<dds::Writer<pp_msg_PatchFeatures>>(*m.participant, fq, eo);
   m.status_writer = std::make_unique<dds::Writer<pp_msg_ServiceStatus>>(*m.participant);
 
@@ -303,10 +252,10 @@ int EncoderService::run() {
 
       const size_t tokens = static_cast<size_t>(out.batch * out.patches * out.dim);
       const size_t es = m.dtype == pp_msg_TENSOR_DTYPE_F32 ? 4 : 2;
-      store(out.patch_tokens, tokens, m.dtype, m.payload.data());
+      msgs::encode_tensor(out.patch_tokens, tokens, m.dtype, m.payload.data());
       const size_t vec = static_cast<size_t>(out.batch * D);
-      if (cfg.publish_cls()) store(out.cls, vec, m.dtype, m.cls.data());
-      if (cfg.publish_pooled()) store(out.pooled, vec, m.dtype, m.pooled.data());
+      if (cfg.publish_cls()) msgs::encode_tensor(out.cls, vec, m.dtype, m.cls.data());
+      if (cfg.publish_pooled()) msgs::encode_tensor(out.pooled, vec, m.dtype, m.pooled.data());
 
       pp_msg_PatchFeatures s{};
       int64_t oldest = m.capture_ns[0];
@@ -343,55 +292,25 @@ int EncoderService::run() {
 
     if (mono_ns() >= next_status) {
       next_status += status_period;
-      pp_msg_ServiceStatus ss{};
-      msgs::set_header(ss.header, cfg.identity().service_id(), ++m.status_seq, wall_ns());
-      msgs::set_string(ss.service_id, cfg.identity().service_id());
-      msgs::set_string(ss.service_kind, "camera_encoder");
-      msgs::set_string(ss.cell_id, cfg.identity().cell_id());
-      ss.start_ns = m.start_ns;
-      ss.window_ns = status_period;
-      std::string problem;
-      std::vector<pp_msg_RateStat> rates(1);
-      msgs::set_string(rates[0].name, "features_out");
-      rates[0].rate_hz = m.rate_out.take(mono_ns()).hz;
-      std::vector<pp_msg_LatencyStat> lats(3);
-      auto fill = [](pp_msg_LatencyStat& l, const char* name, const LatencyWindow& w) {
-        msgs::set_string(l.name, name);
-        auto s = w.summarize();
-        l.count = s.count;
-        l.p50_ns = s.p50_ns;
-        l.p90_ns = s.p90_ns;
-        l.p99_ns = s.p99_ns;
-        l.max_ns = s.max_ns;
-      };
-      fill(lats[0], "preprocess", m.lat_preprocess);
-      fill(lats[1], "encode", m.lat_encode);
-      fill(lats[2], "capture_to_publish", m.lat_capture_to_publish);
-      std::vector<pp_msg_Counter> counters;
-      auto counter = [&](const std::string& name, uint64_t v) {
-        pp_msg_Counter c{};
-        msgs::set_string(c.name, name);
-        c.value = v;
-        counters.push_back(c);
-      };
-      counter("features_published", m.published);
-      counter("write_failures", m.write_failures);
-      counter("ticks_without_fresh_views", m.skew_waits);
-      counter("frame_sets_dropped", m.bad_frames);
-      if (!m.last_problem.empty()) problem = m.last_problem;
+      auto& r = m.report;
+      r.rate("features_out", m.rate_out.take(mono_ns()).hz);
+      r.latency("preprocess", m.lat_preprocess);
+      r.latency("encode", m.lat_encode);
+      r.latency("capture_to_publish", m.lat_capture_to_publish);
+      r.counter("features_published", m.published);
+      r.counter("write_failures", m.write_failures);
+      r.counter("ticks_without_fresh_views", m.skew_waits);
+      r.counter("frame_sets_dropped", m.bad_frames);
+      std::string problem = m.last_problem;
       m.last_problem.clear();  // reported once per window
       for (size_t v = 0; v < V; ++v) {
         auto vc = m.capture->counters(v);
-        counter(m.capture->view_id(v) + "_frames", vc.frames);
-        counter(m.capture->view_id(v) + "_errors", vc.errors);
+        r.counter(m.capture->view_id(v) + "_frames", vc.frames);
+        r.counter(m.capture->view_id(v) + "_errors", vc.errors);
         if (vc.ended || vc.errors) problem = "camera " + m.capture->view_id(v) + ": " + vc.last_error;
       }
-      msgs::borrow(ss.rates, rates.data(), rates.size());
-      msgs::borrow(ss.latencies, lats.data(), lats.size());
-      msgs::borrow(ss.counters, counters.data(), counters.size());
-      ss.state = problem.empty() ? pp_msg_SERVICE_STATE_RUNNING : pp_msg_SERVICE_STATE_DEGRADED;
-      msgs::set_string(ss.message, problem.substr(0, 1000));
-      m.status_writer->write(ss);
+      r.publish(*m.status_writer, problem.empty() ? pp_msg_SERVICE_STATE_RUNNING : pp_msg_SERVICE_STATE_DEGRADED,
+                problem, status_period);
     }
   }
   spdlog::info("stopping: {} feature samples published, {} write failures", m.published, m.write_failures);
