@@ -21,3 +21,6 @@ target_link_libraries(pp_encode PRIVATE pp::models pp::vision pp::engine pp::ope
 
 add_executable(pp_policy_run policy/pp_policy_run.cpp)
 target_link_libraries(pp_policy_run PRIVATE pp::models pp::engine pp::util pp::warnings)
+
+add_executable(pp_bench_policy bench/policy_bench.cpp)
+target_link_libraries(pp_bench_policy PRIVATE pp::models pp::engine pp::util pp::warnings)

@@ -1,0 +1,121 @@
+// pp_bench_policy: policy inference latency on the CPU backend, for the
+// paper's configurations (random weights in their exact shapes).
+//
+//   pp_bench_policy [--iters 10] [--warmup 2] [--threads 1,2]
+//                   [--configs vqbet-real-robot,vqbet-pusht,dp-pusht-ddim10,dp-pusht-ddpm100]
+//                   [--keep DIR]   (writes the checkpoints there, for tools/torch_policy_baseline.py)
+//
+// Prints median and p90 latency of one inference (trunk + head, all
+// denoising steps for diffusion), the FLOPs as executed (masked attention
+// blocks and unneeded last-layer rows skipped), the FLOPs of the dense
+// computation, and GFLOPS = executed FLOPs / median time.
+
+#include <unistd.h>
+
+#include <algorithm>
+#include <cstdio>
+#include <filesystem>
+#include <random>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "pp/engine/backend.hpp"
+#include "pp/models/policy.hpp"
+#include "pp/util/args.hpp"
+#include "pp/util/error.hpp"
+#include "pp/util/time.hpp"
+
+namespace {
+
+struct Case {
+  std::string name;
+  pp::models::PolicyConfig cfg;
+  pp::models::SampleOptions opt;
+};
+
+std::vector<Case> all_cases() {
+  std::vector<Case> c;
+  pp::models::SampleOptions argmax;
+  argmax.argmax = true;
+  c.push_back({"vqbet-real-robot", pp::models::vqbet_real_robot_config(), argmax});
+  c.push_back({"vqbet-pusht", pp::models::vqbet_pusht_config(), argmax});
+  pp::models::SampleOptions ddim;
+  ddim.steps = 10;
+  ddim.scheduler = static_cast<int>(pp::models::SchedulerKind::kDdim);
+  c.push_back({"dp-pusht-ddim10", pp::models::diffusion_pusht_config(), ddim});
+  pp::models::SampleOptions ddpm;
+  ddpm.steps = 100;
+  ddpm.scheduler = static_cast<int>(pp::models::SchedulerKind::kDdpm);
+  c.push_back({"dp-pusht-ddpm100", pp::models::diffusion_pusht_config(), ddpm});
+  return c;
+}
+
+std::vector<std::string> split(const std::string& s) {
+  std::vector<std::string> out;
+  std::stringstream ss(s);
+  std::string item;
+  while (std::getline(ss, item, ',')) {
+    if (!item.empty()) out.push_back(item);
+  }
+  return out;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  try {
+    pp::Args args(argc, argv, {"iters", "warmup", "threads", "configs", "keep"}, {});
+    const int iters = static_cast<int>(args.get_int("iters", 10));
+    const int warmup = static_cast<int>(args.get_int("warmup", 2));
+    const auto wanted = split(args.get("configs", "vqbet-real-robot,vqbet-pusht,dp-pusht-ddim10,dp-pusht-ddpm100"));
+    const auto threads = split(args.get("threads", "1,2"));
+    const std::string root = args.has("keep") ? args.get("keep")
+                                              : std::filesystem::temp_directory_path().string() + "/pp-bench-policy-" +
+                                                    std::to_string(getpid());
+    std::printf("%-18s %7s %6s %10s %10s %9s %9s %8s\n", "config", "tokens", "thr", "median ms", "p90 ms", "GFLOP",
+                "dense", "GFLOPS");
+    for (const auto& name : wanted) {
+      const auto cases = all_cases();
+      auto it = std::find_if(cases.begin(), cases.end(), [&](const Case& c) { return c.name == name; });
+      if (it == cases.end()) throw pp::ConfigError("--configs: unknown config '" + name + "'");
+      const Case& c = *it;
+      // DDIM and DDPM share the diffusion checkpoint.
+      const std::string dir = root + "/" + (c.cfg.head == pp::models::HeadKind::kDiffusion ? "dp-pusht" : c.name);
+      if (!std::filesystem::exists(dir + "/model.safetensors")) pp::models::write_random_policy(dir, c.cfg, 11);
+      for (const auto& t : threads) {
+        auto backend = pp::engine::make_cpu_backend(std::stoi(t));
+        pp::models::Policy policy(dir, *backend, 1);
+        const auto& pc = policy.config();
+        const int64_t P = pc.obs.tokens_per_frame(), T = pc.obs.frames;
+        std::vector<float> feats(static_cast<size_t>(T * P * pc.obs.token_dim)), prop(static_cast<size_t>(T * 8));
+        std::mt19937 rng(3);
+        std::normal_distribution<float> nd(0.0f, 1.0f);
+        for (auto& v : feats) v = nd(rng);
+        for (auto& v : prop) v = nd(rng);
+        pp::models::PolicyInput in;
+        in.features = feats.data();
+        in.frames = T;
+        in.proprio = pc.obs.proprio_dim > 0 ? prop.data() : nullptr;
+        for (int i = 0; i < warmup; ++i) policy.run(in, c.opt);
+        std::vector<double> ms;
+        for (int i = 0; i < iters; ++i) {
+          const int64_t t0 = pp::mono_ns();
+          policy.run(in, c.opt);
+          ms.push_back(static_cast<double>(pp::mono_ns() - t0) / 1e6);
+        }
+        std::sort(ms.begin(), ms.end());
+        const double med = ms[ms.size() / 2], p90 = ms[std::min(ms.size() - 1, ms.size() * 9 / 10)];
+        const double gf = policy.last_run_flops() / 1e9, dense = policy.dense_flops(c.opt) / 1e9;
+        std::printf("%-18s %7lld %6s %10.1f %10.1f %9.2f %9.2f %8.0f\n", c.name.c_str(),
+                    static_cast<long long>(T * P), t.c_str(), med, p90, gf, dense, gf / (med / 1e3));
+        std::fflush(stdout);
+      }
+    }
+    if (!args.has("keep")) std::filesystem::remove_all(root);
+    return 0;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "pp_bench_policy: %s\n", e.what());
+    return 2;
+  }
+}
