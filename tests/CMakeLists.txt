@@ -45,3 +45,11 @@ set_tests_properties(FeaturesStream.TwoMegabytesAt30HzZeroLoss Events.DeadlineMi
   CameraEncoder.PublishesFeaturesFromSyntheticCamerasAndStopsOnSigterm CameraEncoder.VideoFileImageFolderAndDdsCameras
   PolicyTrunk.PublishesChunksFromFeaturesAndRefusesMismatchedEncodersAndShapes
   PROPERTIES RUN_SERIAL TRUE)
+
+# The converters of official checkpoints (Python + torch), against an
+# official-style computation and pp_policy_run. Skipped (exit 77) without
+# Debian's python3-torch.
+add_test(NAME Converters.OfficialVqBetAndDiffusionPolicyCheckpoints
+  COMMAND /usr/bin/python3 ${PP_SOURCE_DIR}/tools/test_converters.py)
+set_tests_properties(Converters.OfficialVqBetAndDiffusionPolicyCheckpoints PROPERTIES
+  ENVIRONMENT "PP_POLICY_RUN=$<TARGET_FILE:pp_policy_run>" SKIP_RETURN_CODE 77 TIMEOUT 300)

@@ -329,3 +329,32 @@ TEST(PolicyRunCli, WritesActionsLogitsAndCodes) {
 }
 
 }  // namespace
+
+namespace {
+// The usual Diffusion Policy shape: a horizon longer than the memory
+// (2 observation steps x 1 global token + the time token).
+TEST(PolicyRandom, DiffusionHorizonLongerThanTheMemoryRuns) {
+  PolicyConfig c = pp::models::diffusion_pusht_config();
+  c.obs.tokens = pp::models::ObsTokens::kCls;
+  c.obs.grid_h = c.obs.grid_w = 1;
+  c.trunk.layers = 1;
+  c.trunk.max_positions = 2;
+  c.diffusion.layers = 2;
+  const std::string dir = pp::test::temp_dir() + "/dp";
+  pp::models::write_random_policy(dir, c, 2);
+  auto be = pp::engine::make_cpu_backend(1);
+  Policy p(dir, *be, 1);
+  std::vector<float> f(2 * 384, 0.5f);
+  PolicyInput in;
+  in.features = f.data();
+  in.frames = 2;
+  for (int kind : {0, 1}) {
+    SampleOptions o;
+    o.scheduler = kind;
+    o.steps = 10;
+    auto out = p.run(in, o);
+    EXPECT_EQ(out.chunk, 8);
+    for (int64_t i = 0; i < out.chunk * out.dim; ++i) EXPECT_TRUE(std::isfinite(out.actions[i]));
+  }
+}
+}  // namespace

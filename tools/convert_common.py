@@ -5,9 +5,10 @@ and the actual shape, MLP extraction by sorted layer index, and writing the
 converted checkpoint folder through tools/patch_policy (which validates the
 config and the tensor set against the reference model first)."""
 import collections.abc
+import importlib.abc
+import importlib.util
 import inspect
 import os
-import pickle
 import re
 import sys
 import types
@@ -40,21 +41,40 @@ class _Stub:
             self.__dict__["_stub_state"] = state
 
 
-class _TolerantUnpickler(pickle.Unpickler):
-    missing = set()
+class _StubModule(types.ModuleType):
+    def __getattr__(self, attr):
+        if attr.startswith("__"):
+            raise AttributeError(attr)
+        cls = type(attr, (_Stub,), {"__module__": self.__name__})
+        setattr(self, attr, cls)
+        return cls
 
-    def find_class(self, module, name):
-        try:
-            return super().find_class(module, name)
-        except (ImportError, AttributeError):
-            _TolerantUnpickler.missing.add(f"{module}.{name}")
-            return type(name, (_Stub,), {"__module__": "convert_common.stub." + module})
+
+class _StubFinder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """Last on sys.meta_path while a file loads: a module that cannot be
+    imported becomes a stub module whose attributes are _Stub classes."""
+
+    def __init__(self):
+        self.made = []
+
+    def find_spec(self, name, path, target=None):
+        return importlib.util.spec_from_loader(name, self, is_package=True)
+
+    def create_module(self, spec):
+        m = _StubModule(spec.name)
+        m.__path__ = []
+        self.made.append(spec.name)
+        return m
+
+    def exec_module(self, module):
+        pass
 
 
 def load_torch_file(path):
-    """torch.load on CPU. Objects of classes whose modules are missing here
-    (omegaconf, dill, hydra...) load as stubs, so the tensors are still
-    reachable. torch.load runs pickle: convert only files you trust."""
+    """torch.load on CPU. Objects of classes whose modules are not installed
+    here (omegaconf, hydra... of a workspace `cfg`) load as stubs, so the
+    tensors are still reachable. torch.load runs pickle: convert only files
+    you trust."""
     if not os.path.isfile(path):
         raise ConvertError(f"{path}: no such file")
     kwargs = {}
@@ -62,16 +82,20 @@ def load_torch_file(path):
         kwargs["weights_only"] = False
     try:
         return torch.load(path, map_location="cpu", **kwargs)
-    except (ImportError, AttributeError, pickle.UnpicklingError):
+    except ImportError:
         pass
-    except Exception as e:  # not a torch file at all: say so
-        raise ConvertError(f"{path}: cannot read as a torch.save file: {type(e).__name__}: {e}") from None
-    mod = types.SimpleNamespace(Unpickler=_TolerantUnpickler, load=lambda f, **kw: _TolerantUnpickler(f, **kw).load(),
-                                __name__="convert_common_pickle")
-    try:
-        return torch.load(path, map_location="cpu", pickle_module=mod, **kwargs)
     except Exception as e:
         raise ConvertError(f"{path}: cannot read as a torch.save file: {type(e).__name__}: {e}") from None
+    finder = _StubFinder()
+    sys.meta_path.append(finder)
+    try:
+        return torch.load(path, map_location="cpu", **kwargs)
+    except Exception as e:
+        raise ConvertError(f"{path}: cannot read as a torch.save file: {type(e).__name__}: {e}") from None
+    finally:
+        sys.meta_path.remove(finder)
+        for name in finder.made:
+            sys.modules.pop(name, None)
 
 
 def is_mapping(x):

@@ -67,12 +67,12 @@ def _source(src, origin, use_ema, log):
             have = sorted(sds.keys()) if is_mapping(sds) else type(sds).__name__
             raise ConvertError(f"{origin}: missing key ['state_dicts']['{which}'] (have {have})"
                                + ("; without --use-ema the non-EMA weights are taken" if use_ema else ""))
-        tensors, origin = sds[which], f"{origin}[state_dicts][{which}]"
         cfg = src.get("cfg")
         if cfg is not None and not is_mapping(cfg):
-            log(f"note: {origin}: the workspace cfg could not be read (omegaconf not installed?); "
-                f"pass --n-head, --n-action-steps and the scheduler flags")
+            log(f"note: {origin}: the workspace cfg ({type(cfg).__name__}) could not be read (omegaconf not "
+                f"installed?); pass --n-head, --n-action-steps and the scheduler flags")
             cfg = None
+        tensors, origin = sds[which], f"{origin}[state_dicts][{which}]"
     else:
         if use_ema:
             raise ConvertError(f"{origin}: --use-ema needs a workspace checkpoint (with ['state_dicts']['ema_model']); "
@@ -349,6 +349,9 @@ def convert(src, *, n_head=None, n_action_steps=None, n_obs_steps=None, action_s
         w_obs = (w64 * sc.double()[None, :]).float()
     other = sorted({k[len(NORM):].rsplit(".", 1)[0] for k in map(str, tensors.keys())
                     if k.startswith(NORM) and k.endswith(".scale")} - {"action", "obs"})
+    if any(str(k).startswith("obs_encoder.") for k in tensors.keys()):
+        log(f"note: {origin} has an obs_encoder (image policy): it is not converted; the features must be its "
+            f"{cond_dim}-wide output per observation step")
     if other and use_normalizer:
         log(f"note: normalizer entries {other} are applied before an observation encoder and are not folded: the "
             f"features must be the {cond_dim}-wide conditioning vectors the model's cond_obs_emb consumes")

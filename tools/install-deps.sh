@@ -19,6 +19,8 @@ PACKAGES=(
   libopencv-core-dev libopencv-imgproc-dev libopencv-imgcodecs-dev libopencv-videoio-dev
   # tests
   googletest libgtest-dev
+  # the converters of official checkpoints and their test (torch reads .pt files)
+  python3-torch python3-numpy
 )
 
 missing=()

@@ -414,7 +414,7 @@ def make_tfd(seed, causal, n_cond_layers=0, a=5, cond_dim=12, horizon=8, n_obs=3
     return m.eval()
 
 
-def diffusion_state_dict_case(tmp, g, name, horizon, kinds, known_bug=False):
+def diffusion_state_dict_case(tmp, g, name, horizon, kinds):
     """A plain TransformerForDiffusion state dict (causal, MLP condition
     encoder) -> convert -> pp_policy_run vs the official sampler, per
     (scheduler, steps, pp_policy_run flags) of `kinds`."""
@@ -438,14 +438,7 @@ def diffusion_state_dict_case(tmp, g, name, horizon, kinds, known_bug=False):
         tag = f"{name}, {kind} {steps} steps: actions [{start}:{start + n_act}]"
         ref = load_policy(out).predict(obs[None, :, None, :], noise=noise[None], steps=steps, scheduler=kind)
         close(f"{tag}, tools/patch_policy reference", ref["actions"][0], want)
-        try:
-            got = pp_run(out, {"features": obs[:, None, :], "noise": noise}, tmp, extra)
-        except RuntimeError as e:
-            if known_bug and "exceed the reserved scratch" in str(e):
-                print(f"  XFAIL {tag}: known C++ bug, not counted (the diffusion head reserves attention scratch "
-                      f"for max(frames x tokens, 1 + frames x tokens)^2 scores, not horizon^2): {e}")
-                return
-            raise
+        got = pp_run(out, {"features": obs[:, None, :], "noise": noise}, tmp, extra)
         close(tag, got["actions"], want)
 
 
@@ -453,11 +446,11 @@ def test_diffusion(tmp):
     print("diffusion_policy TransformerForDiffusion -> diffusion head")
     g = torch.Generator().manual_seed(7)
     # 1. plain state dict, causal, DDIM 10 steps, and DDPM 20 steps through pp_policy_run's overrides. The
-    # horizon (4) is at most 1 + n_obs_steps: see the XFAIL case below for a longer one.
+    # horizon (4) is at most 1 + n_obs_steps.
     diffusion_state_dict_case(tmp, g, "state dict, causal", 4,
                               [("ddim", 10, []), ("ddpm", 20, ["--scheduler", "ddpm", "--steps", "20"])])
     # the usual diffusion_policy shape: a horizon longer than 1 + n_obs_steps
-    diffusion_state_dict_case(tmp, g, "state dict, causal, horizon 8", 8, [("ddim", 10, [])], known_bug=True)
+    diffusion_state_dict_case(tmp, g, "state dict, causal, horizon 16", 16, [("ddim", 10, [])])
 
     a, cond_dim, horizon, n_obs, n_act = 5, 12, 4, 3, 2
     start = n_obs - 1
@@ -525,7 +518,7 @@ def test_diffusion(tmp):
     rc, log = run_main(convert_diffusion_policy, ["--checkpoint", ws2, "--out", os.path.join(tmp, "ckpt_dp_stub"),
                                                   "--n-head", "4", "--n-action-steps", str(n_act)])
     check("workspace with an unreadable cfg class: converts with flags, says so",
-          rc == 0 and "cfg could not be read" in log, log.strip().splitlines()[0] if log.strip() else "")
+          rc == 0 and "could not be read" in log, log.strip().splitlines()[0] if log.strip() else "")
 
 
 # ----------------------------------------------------------------------------

@@ -49,7 +49,9 @@ def main():
         prop = torch.randn(1, obs["frames"], obs.get("proprio_dim", 0), generator=g) if obs.get("proprio_dim") else None
         for threads in [int(t) for t in args.threads.split(",")]:
             torch.set_num_threads(threads)
-            for dtype in ["fp32"] + ([] if args.no_bf16 else ["bf16"]):
+            # torch 1.13 has no bf16 Mish on the CPU (the diffusion condition encoder)
+            bf16 = not args.no_bf16 and cfg["head"]["type"] == "vqbet"
+            for dtype in ["fp32"] + (["bf16"] if bf16 else []):
                 def run():
                     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == "bf16"):
                         policy.predict(feats, None, prop, argmax=True, **kw)

@@ -274,7 +274,7 @@ struct Policy::Impl {
     dq = Tensor({H, Dd});
     dm = Tensor({H, d.mlp_hidden});
     eps = Tensor({H, A});
-    be.reserve_attention(1, std::max(cfg.trunk.heads, d.heads), std::max(N, M));
+    be.reserve_attention(1, std::max(cfg.trunk.heads, d.heads), std::max({N, M, H}));  // trunk, cross- and self-attention
     if (d.causal_attn) {
       cross_allowed.assign(static_cast<size_t>(H * M), 0);
       for (int64_t t = 0; t < H; ++t) {
