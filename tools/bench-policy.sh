@@ -20,8 +20,20 @@ trap 'rm -rf "$KEEP"' EXIT
 echo "== ours (pp_bench_policy, float32), OPENBLAS_* unset"
 env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE build-bench/tools/pp_bench_policy --iters "$ITERS" --keep "$KEEP"
 if /usr/bin/python3 -c "import torch" 2>/dev/null; then
-  echo "== PyTorch $(/usr/bin/python3 -c 'import torch; print(torch.__version__)') eager, reference implementation, same checkpoints"
-  env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE /usr/bin/python3 tools/torch_policy_baseline.py --dir "$KEEP" --iters "$TORCH_ITERS"
+  # PyTorch allocates every activation afresh; with glibc malloc the large ones
+  # are mmap'ed and first-touch page faults (expensive in this VM) cost 2-7x.
+  # With jemalloc retaining freed memory (Debian libjemalloc2) PyTorch runs at
+  # its best here, so that is the baseline; without it, the default allocator.
+  JEMALLOC=/usr/lib/x86_64-linux-gnu/libjemalloc.so.2
+  PRELOAD=()
+  if [ -e "$JEMALLOC" ]; then
+    PRELOAD=(LD_PRELOAD="$JEMALLOC" MALLOC_CONF="retain:true,dirty_decay_ms:-1,muzzy_decay_ms:-1")
+    ALLOC="jemalloc, memory retained"
+  else
+    ALLOC="glibc malloc (apt-get install libjemalloc2 for PyTorch's best case)"
+  fi
+  echo "== PyTorch $(/usr/bin/python3 -c 'import torch; print(torch.__version__)') eager, reference implementation, same checkpoints, $ALLOC"
+  env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE "${PRELOAD[@]}" /usr/bin/python3 tools/torch_policy_baseline.py --dir "$KEEP" --iters "$TORCH_ITERS"
 else
   echo "== PyTorch baseline skipped: python3-torch is not installed (apt-get install python3-torch)"
 fi
