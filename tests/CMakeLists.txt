@@ -11,8 +11,9 @@ add_executable(pp_test_peer peer.cpp)
 target_link_libraries(pp_test_peer PRIVATE pp_tool_common)
 
 add_executable(pp_tests support.cpp alloc_counter.cpp test_dds.cpp test_config.cpp test_tools.cpp test_engine.cpp test_vision.cpp test_camera_encoder.cpp
-  test_policy.cpp test_policy_trunk.cpp)
-target_link_libraries(pp_tests PRIVATE pp::dds pp::msgs pp::config pp::log pp::util pp::engine pp::models pp::vision pp::camera_encoder pp::policy_trunk
+  test_policy.cpp test_policy_trunk.cpp
+  test_franka_bridge.cpp)
+target_link_libraries(pp_tests PRIVATE pp::dds pp::msgs pp::config pp::log pp::util pp::engine pp::models pp::vision pp::camera_encoder pp::policy_trunk pp::franka_bridge
   pp::camera_encoder_config pp::policy_trunk_config pp::franka_bridge_config
   GTest::gtest GTest::gtest_main pp::warnings)
 target_compile_definitions(pp_tests PRIVATE
@@ -24,8 +25,9 @@ target_compile_definitions(pp_tests PRIVATE
   PP_TEST_CAMERA_ENCODER="$<TARGET_FILE:pp_camera_encoder_main>"
   PP_TEST_POLICY_RUN="$<TARGET_FILE:pp_policy_run>"
   PP_TEST_POLICY_TRUNK="$<TARGET_FILE:pp_policy_trunk_main>"
+  PP_TEST_FRANKA_BRIDGE="$<TARGET_FILE:pp_franka_bridge_main>"
   PP_TEST_SOURCE_DIR="${PP_SOURCE_DIR}")
-add_dependencies(pp_tests pp_test_peer ppctl pp_loopback_demo pp_encode pp_camera_encoder_main pp_policy_run pp_policy_trunk_main)
+add_dependencies(pp_tests pp_test_peer ppctl pp_loopback_demo pp_encode pp_camera_encoder_main pp_policy_run pp_policy_trunk_main pp_franka_bridge_main)
 if(PP_HAVE_FASTDDS_INTEROP)
   target_compile_definitions(pp_tests PRIVATE PP_TEST_FASTDDS_LISTEN="$<TARGET_FILE:pp_fastdds_listen>")
   add_dependencies(pp_tests pp_fastdds_listen)
@@ -44,6 +46,7 @@ set_tests_properties(FeaturesStream.TwoMegabytesAt30HzZeroLoss Events.DeadlineMi
   Events.LivelinessLostWhenWriterProcessIsKilled Demo.LoopbackDemoRunsAndEveryTopicArrives
   CameraEncoder.PublishesFeaturesFromSyntheticCamerasAndStopsOnSigterm CameraEncoder.VideoFileImageFolderAndDdsCameras
   PolicyTrunk.PublishesChunksFromFeaturesAndRefusesMismatchedEncodersAndShapes
+  FrankaBridge.DrivesSimFrankaFromPublishedChunksAndHoldsWhenTheyStop FrankaBridge.RealTimeRequiredAndDeniedFailsLoudly
   PROPERTIES RUN_SERIAL TRUE)
 
 # The converters of official checkpoints (Python + torch), against an

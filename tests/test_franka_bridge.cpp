@@ -1,0 +1,607 @@
+// The franka-bridge: kinematics, chunk scheduling on the simulated clock,
+// watchdog timing, the safety envelope under thousands of random and
+// adversarial chunks, rejection of bad chunks, allocation-free cycles, and
+// the service as a real process driving SimFranka from published chunks.
+
+#include <gtest/gtest.h>
+#include <signal.h>
+
+#include <cmath>
+#include <fstream>
+#include <map>
+#include <random>
+#include <sstream>
+
+#include "alloc_counter.hpp"
+#include "pp/dds/waitset.hpp"
+#include "pp/franka_bridge/chunk_gate.hpp"
+#include "pp/franka_bridge/controller.hpp"
+#include "pp/franka_bridge/kinematics.hpp"
+#include "pp/franka_bridge/sim_franka.hpp"
+#include "pp/msgs/sample.hpp"
+#include "pp/msgs/types.hpp"
+#include "pp/util/process.hpp"
+#include "support.hpp"
+
+using namespace pp::franka_bridge;
+
+namespace {
+
+constexpr int64_t kMs = 1'000'000;
+constexpr int64_t kT0 = 1'000'000'000'000'000;  // a fixed simulated wall clock
+
+SimOptions stepped() {
+  SimOptions o;
+  o.realtime = false;
+  o.start_ns = kT0;
+  return o;
+}
+
+// Runs n cycles of controller + sim; returns the last command.
+JointCommand cycles(Controller& c, SimFranka& sim, int n, const std::function<void(const JointCommand&)>& each = {}) {
+  JointCommand cmd;
+  for (int i = 0; i < n; ++i) {
+    c.on_cycle(sim.read(), sim.now_ns(), cmd);
+    sim.step(cmd);
+    if (each) each(cmd);
+  }
+  return cmd;
+}
+
+Plan constant_plan(const Joints& q, int64_t t0, int64_t dt, int steps, int64_t received, uint64_t seq, uint32_t epoch = 1) {
+  Plan p;
+  p.seq = seq;
+  p.epoch = epoch;
+  p.t0_ns = t0;
+  p.dt_ns = dt;
+  p.received_ns = received;
+  p.steps = steps;
+  for (int k = 0; k < steps; ++k) {
+    p.q[static_cast<size_t>(k)] = q;
+    p.gripper[static_cast<size_t>(k)] = 0.04;
+  }
+  return p;
+}
+
+Joints offset(const Joints& q, double d) {
+  Joints o = q;
+  for (auto& v : o) v += d;
+  return o;
+}
+
+TEST(Kinematics, ForwardKinematicsJacobianAndIkAgree) {
+  const Joints ready = SimOptions{}.q0;
+  const auto p = position(forward_kinematics(ready));
+  // Franka's "ready" pose puts the Franka Hand's TCP about 0.31 m ahead, 0.49 m up.
+  EXPECT_NEAR(p[0], 0.307, 0.01);
+  EXPECT_NEAR(p[1], 0.0, 1e-6);
+  EXPECT_NEAR(p[2], 0.487, 0.01);
+  // Jacobian = finite differences of the forward kinematics.
+  const auto J = jacobian(ready);
+  for (int j = 0; j < kJoints; ++j) {
+    Joints a = ready, b = ready;
+    a[static_cast<size_t>(j)] -= 1e-6;
+    b[static_cast<size_t>(j)] += 1e-6;
+    const auto pa = position(forward_kinematics(a)), pb = position(forward_kinematics(b));
+    for (int r = 0; r < 3; ++r) {
+      EXPECT_NEAR(J[static_cast<size_t>(r * kJoints + j)], (pb[static_cast<size_t>(r)] - pa[static_cast<size_t>(r)]) / 2e-6, 1e-5);
+    }
+  }
+  // IK reaches poses of random configurations near the ready pose, inside the limits.
+  std::mt19937 rng(4);
+  std::uniform_real_distribution<double> u(-0.4, 0.4);
+  const auto L = panda_limits();
+  for (int i = 0; i < 50; ++i) {
+    Joints q = ready;
+    for (auto& v : q) v += u(rng);
+    for (size_t j = 0; j < kJoints; ++j) q[j] = std::clamp(q[j], L.q_min[j] + 0.1, L.q_max[j] - 0.1);
+    const Pose goal = forward_kinematics(q);
+    const IkResult r = inverse_kinematics(goal, ready, L);
+    EXPECT_TRUE(r.converged) << i << " err " << r.position_error_m << " m " << r.rotation_error_rad << " rad";
+    for (size_t j = 0; j < kJoints; ++j) {
+      EXPECT_GE(r.q[j], L.q_min[j]);
+      EXPECT_LE(r.q[j], L.q_max[j]);
+    }
+  }
+}
+
+TEST(Scheduling, PastStepsAreDroppedAndANewChunkSplicesAtItsFirstFutureStep) {
+  SimFranka sim(stepped());
+  ControllerConfig cc;
+  cc.margin_ns = 10 * kMs;
+  Controller c(cc, sim.read());
+  const Joints q0 = sim.read().q;
+  // Steps every 20 ms from 50 ms ago: steps 0-2 are due before now + margin.
+  Plan p;
+  p.seq = 1;
+  p.epoch = 1;
+  p.t0_ns = kT0 - 50 * kMs;
+  p.dt_ns = 20 * kMs;
+  p.received_ns = kT0;
+  p.steps = 10;
+  for (int k = 0; k < 10; ++k) {
+    p.q[static_cast<size_t>(k)] = offset(q0, 0.01 * k);
+    p.gripper[static_cast<size_t>(k)] = 0.04;
+  }
+  ASSERT_TRUE(c.submit(p));
+  Joints q;
+  // Before the first kept step (k = 3, at now + 10 ms): on the way there from the splice point.
+  ASSERT_TRUE(c.reference(kT0, q));
+  EXPECT_NEAR(q[0], q0[0], 1e-9);
+  ASSERT_TRUE(c.reference(kT0 + 5 * kMs, q));
+  EXPECT_NEAR(q[0], q0[0] + 0.5 * 0.03, 1e-9);
+  ASSERT_TRUE(c.reference(kT0 + 10 * kMs, q));
+  EXPECT_NEAR(q[0], q0[0] + 0.03, 1e-9);
+  // Then linear between steps, absolute times.
+  ASSERT_TRUE(c.reference(kT0 + 20 * kMs, q));
+  EXPECT_NEAR(q[0], q0[0] + 0.035, 1e-9);
+  ASSERT_TRUE(c.reference(kT0 + 130 * kMs, q));  // the last step
+  EXPECT_NEAR(q[0], q0[0] + 0.09, 1e-9);
+  EXPECT_FALSE(c.reference(kT0 + 131 * kMs, q));  // past the end
+}
+
+TEST(Scheduling, RecedingHorizonSwitchesAfterKStepsEnsemblesWeightChunks) {
+  const Joints A{0.1, -0.7, 0.1, -2.3, 0.1, 1.6, 0.8}, B = offset(A, 0.2);
+  {
+    SimFranka sim(stepped());
+    ControllerConfig cc;
+    cc.mode = ExecMode::kRecedingHorizon;
+    cc.receding_steps = 3;
+    cc.margin_ns = 0;
+    Controller c(cc, sim.read());
+    c.submit(constant_plan(A, kT0, 10 * kMs, 10, kT0, 1));
+    Joints q;
+    ASSERT_TRUE(c.reference(kT0 + 1 * kMs, q));
+    c.submit(constant_plan(B, kT0 + 20 * kMs, 10 * kMs, 10, kT0 + 20 * kMs, 2));
+    ASSERT_TRUE(c.reference(kT0 + 25 * kMs, q));  // 2.5 steps executed: still A
+    EXPECT_NEAR(q[0], A[0], 1e-12);
+    ASSERT_TRUE(c.reference(kT0 + 30 * kMs, q));  // 3 steps: switch to B (its steps start at +20 ms)
+    EXPECT_NEAR(q[0], B[0], 1e-12);
+  }
+  for (auto mode : {ExecMode::kTemporalEnsemble, ExecMode::kAverage}) {
+    SimFranka sim(stepped());
+    ControllerConfig cc;
+    cc.mode = mode;
+    cc.ensemble_decay = 0.5;
+    cc.margin_ns = 0;
+    Controller c(cc, sim.read());
+    c.submit(constant_plan(A, kT0, 10 * kMs, 10, kT0, 1));
+    c.submit(constant_plan(B, kT0 + 20 * kMs, 10 * kMs, 10, kT0 + 20 * kMs, 2));
+    Joints q;
+    ASSERT_TRUE(c.reference(kT0 + 10 * kMs, q));  // only A covers it
+    EXPECT_NEAR(q[0], A[0], 1e-12);
+    ASSERT_TRUE(c.reference(kT0 + 40 * kMs, q));  // both: ACT weights 1 (oldest), exp(-0.5)
+    const double w = mode == ExecMode::kTemporalEnsemble ? std::exp(-0.5) : 1.0;
+    EXPECT_NEAR(q[0], (A[0] + w * B[0]) / (1 + w), 1e-12);
+    ASSERT_TRUE(c.reference(kT0 + 100 * kMs, q));  // A ended at +90 ms: only B
+    EXPECT_NEAR(q[0], B[0], 1e-12);
+  }
+}
+
+TEST(Watchdog, HoldStartsWithinOneCycleOfTheTrajectoryEndAndBrakesSmoothly) {
+  SimFranka sim(stepped());
+  ControllerConfig cc;
+  Controller c(cc, sim.read());
+  const Joints q0 = sim.read().q;
+  // A chunk moving joint 1 by 0.2 rad over 0.5 s, ending at t_end.
+  Plan p = constant_plan(q0, kT0, 50 * kMs, 11, kT0, 1);
+  for (int k = 0; k < 11; ++k) p.q[static_cast<size_t>(k)][0] = q0[0] + 0.02 * k;
+  const int64_t t_end = p.t0_ns + 10 * p.dt_ns;
+  c.submit(p);
+  int64_t first_not_trajectory = -1;
+  JointCommand cmd;
+  for (int i = 0; i < 1500; ++i) {
+    const int64_t now = sim.now_ns();
+    c.on_cycle(sim.read(), now, cmd);
+    sim.step(cmd);
+    if (first_not_trajectory < 0 && c.mode() != BridgeMode::kTrajectory) first_not_trajectory = now;
+  }
+  // The command computed at `now` executes at now + period: the first one past t_end is the hold's.
+  ASSERT_GE(first_not_trajectory, 0);
+  EXPECT_GT(first_not_trajectory + cc.period_ns, t_end);
+  EXPECT_LE(first_not_trajectory + cc.period_ns, t_end + cc.period_ns);
+  EXPECT_EQ(c.mode(), BridgeMode::kHold);
+  EXPECT_EQ(sim.violations(), 0u);
+  EXPECT_EQ(c.counters().safety_violations.load(), 0u);
+  EXPECT_EQ(c.counters().trajectory_ends.load(), 1u);
+  // Held, still, near the end of the chunk.
+  const Joints before = sim.read().q;
+  cycles(c, sim, 100);
+  for (size_t j = 0; j < kJoints; ++j) EXPECT_NEAR(sim.read().q[j], before[j], 1e-9);
+  EXPECT_NEAR(sim.read().q[0], q0[0] + 0.2, 0.02);
+}
+
+pp_msg_ActionChunk chunk(std::vector<float>& payload, pp_msg_ActionSpace space, uint32_t horizon, uint32_t dim,
+                         int64_t t0, int64_t dt, uint64_t seq, uint32_t epoch = 1, const char* policy = "p") {
+  pp_msg_ActionChunk c{};
+  pp::msgs::set_header(c.header, "policy_trunk", seq, t0);
+  pp::msgs::set_string(c.cell_id, "cell0");
+  pp::msgs::set_string(c.policy_id, policy);
+  c.epoch = epoch;
+  c.source_capture_ns = t0;
+  c.t0_ns = t0;
+  c.dt_ns = dt;
+  c.horizon = horizon;
+  c.action_dim = dim;
+  c.action_space = space;
+  pp::msgs::borrow(c.payload, payload.data(), payload.size());
+  return c;
+}
+
+// Thousands of random chunks, a third of them adversarial, through the gate,
+// the controller and SimFranka (which checks every command against the
+// datasheet limits itself): no command may violate a limit.
+TEST(SafetyEnvelope, RandomAndAdversarialChunksNeverViolateJointLimits) {
+  SimFranka sim(stepped());
+  ControllerConfig cc;
+  cc.margin_ns = 5 * kMs;
+  Controller ctl(cc, sim.read());
+  GateConfig gc;
+  gc.max_age_ns = 10'000 * kMs;
+  gc.margin_ns = cc.margin_ns;
+  ChunkGate gate(gc);
+  const auto L = panda_limits();
+  std::mt19937 rng(2024);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  uint64_t seq = 0, accepted = 0, rejected = 0;
+  Plan plan;
+  std::string why;
+  JointCommand cmd;
+  uint64_t commands = 0;
+  for (int n = 0; n < 2500; ++n) {
+    const int kind = static_cast<int>(rng() % 4);
+    const auto space = static_cast<pp_msg_ActionSpace>(kind);
+    const bool ee = kind <= 1;
+    const uint32_t dim = ee ? 7 : 8, horizon = 1 + rng() % 16;
+    const int64_t dt = (rng() % 3 == 0) ? 1 * kMs : (10 + static_cast<int64_t>(rng() % 190)) * kMs;
+    const Snapshot snap = ctl.snapshot();
+    const Pose tcp = forward_kinematics(snap.q_cmd);
+    std::vector<float> a(horizon * dim);
+    const int adversarial = static_cast<int>(rng() % 9);
+    for (uint32_t k = 0; k < horizon; ++k) {
+      float* s = a.data() + k * dim;
+      const double sign = (k % 2 == 0) ? 1.0 : -1.0;  // flip-flopping targets
+      switch (space) {
+        case pp_msg_ACTION_SPACE_EE_DELTA_POSE:
+          for (int i = 0; i < 3; ++i) s[i] = static_cast<float>(0.025 * u(rng) * (adversarial == 1 ? sign : 1.0));
+          for (int i = 3; i < 6; ++i) s[i] = static_cast<float>(0.15 * u(rng));
+          break;
+        case pp_msg_ACTION_SPACE_EE_ABSOLUTE_POSE: {
+          const Vec3 rv = rotation_vector(tcp);
+          for (int i = 0; i < 3; ++i) s[i] = static_cast<float>(tcp[12 + static_cast<size_t>(i)] + 0.3 * u(rng));  // may leave the box
+          for (int i = 0; i < 3; ++i) s[3 + i] = static_cast<float>(rv[static_cast<size_t>(i)] + 0.2 * u(rng));
+          break;
+        }
+        case pp_msg_ACTION_SPACE_JOINT_POSITION:
+          for (size_t j = 0; j < kJoints; ++j) {
+            // big jumps around the current configuration, or far-apart extremes
+            s[j] = static_cast<float>(adversarial == 2 ? (sign > 0 ? L.q_max[j] : L.q_min[j])
+                                                       : snap.q_cmd[j] + 0.3 * u(rng) * sign);
+          }
+          break;
+        default:
+          for (size_t j = 0; j < kJoints; ++j) s[j] = static_cast<float>(L.dq_max[j] * (adversarial == 3 ? sign : u(rng)));
+      }
+      s[dim - 1] = static_cast<float>(0.04 + 0.06 * u(rng));
+    }
+    // Adversarial payloads the gate must refuse.
+    uint64_t use_seq = ++seq;
+    int64_t t0 = sim.now_ns() - (dt >= 10 * kMs ? static_cast<int64_t>(rng() % 30) * kMs : 0);
+    if (adversarial == 4) a[rng() % a.size()] = std::nanf("");
+    if (adversarial == 5) a[rng() % a.size()] = 1e6f;
+    if (adversarial == 6) use_seq = seq > 3 ? seq - 2 : seq;  // out of order
+    if (adversarial == 7) t0 -= 20'000 * kMs;                  // stale
+    pp_msg_ActionChunk c = chunk(a, space, horizon, dim, t0, dt, use_seq);
+    if (adversarial == 8) c.action_dim = dim + 1;  // wrong shape
+    if (gate.admit(c, snap, sim.now_ns(), plan, why) == Rejection::kNone) {
+      ++accepted;
+      ctl.submit(plan);
+    } else {
+      ++rejected;
+    }
+    const int run = 5 + static_cast<int>(rng() % 120);
+    cycles(ctl, sim, run, [&](const JointCommand& cm) {
+      ++commands;
+      for (size_t j = 0; j < kJoints; ++j) {
+        ASSERT_TRUE(std::isfinite(cm.q[j]));
+        ASSERT_GE(cm.q[j], L.q_min[j]);
+        ASSERT_LE(cm.q[j], L.q_max[j]);
+      }
+    });
+    ASSERT_EQ(sim.violations(), 0u) << "chunk " << n << ": the robot refused a command (flags "
+                                     << sim.last_violation() << ")";
+    if (sim.read().error_flags != 0) break;
+  }
+  EXPECT_EQ(sim.violations(), 0u);
+  EXPECT_EQ(ctl.counters().safety_violations.load(), 0u);
+  for (int r = 1; r < static_cast<int>(Rejection::kCount); ++r) {
+    std::printf("  rejected %-10s %llu\n", to_string(static_cast<Rejection>(r)),
+                static_cast<unsigned long long>(gate.rejected(static_cast<Rejection>(r))));
+  }
+  EXPECT_GT(accepted, 400u);
+  EXPECT_GT(rejected, 1000u);
+  std::printf("chunks accepted %llu, rejected %llu, commands %llu, workspace stops %llu\n",
+              static_cast<unsigned long long>(accepted), static_cast<unsigned long long>(rejected),
+              static_cast<unsigned long long>(commands),
+              static_cast<unsigned long long>(ctl.counters().workspace_stops.load()));
+  EXPECT_GT(commands, 100'000u);
+}
+
+TEST(ChunkGate, BadChunksAreRejectedAndCountedWhileTheRobotHolds) {
+  SimFranka sim(stepped());
+  ControllerConfig cc;
+  Controller ctl(cc, sim.read());
+  GateConfig gc;
+  gc.expected_policy_id = "p";
+  ChunkGate gate(gc);
+  const Joints q0 = sim.read().q;
+  Plan plan;
+  std::string why;
+  const int64_t now = sim.now_ns();
+  auto joint_payload = [&](uint32_t h) {
+    std::vector<float> a;
+    for (uint32_t k = 0; k < h; ++k) {
+      for (double v : q0) a.push_back(static_cast<float>(v));
+      a.push_back(0.04f);
+    }
+    return a;
+  };
+  auto admit = [&](pp_msg_ActionChunk c) { return gate.admit(c, ctl.snapshot(), now, plan, why); };
+  std::vector<float> good = joint_payload(5), nan = joint_payload(5), huge = joint_payload(5);
+  nan[3] = std::nanf("");
+  huge[2] = 40.0f;
+  EXPECT_EQ(admit(chunk(good, pp_msg_ACTION_SPACE_JOINT_POSITION, 5, 8, now, 100 * kMs, 10, 2)), Rejection::kNone) << why;
+  EXPECT_EQ(admit(chunk(good, pp_msg_ACTION_SPACE_JOINT_POSITION, 5, 8, now, 100 * kMs, 10, 2)), Rejection::kOrder);
+  EXPECT_EQ(admit(chunk(good, pp_msg_ACTION_SPACE_JOINT_POSITION, 5, 8, now, 100 * kMs, 9, 2)), Rejection::kOrder);
+  EXPECT_EQ(admit(chunk(good, pp_msg_ACTION_SPACE_JOINT_POSITION, 5, 8, now, 100 * kMs, 11, 1)), Rejection::kEpoch);
+  EXPECT_EQ(admit(chunk(good, pp_msg_ACTION_SPACE_JOINT_POSITION, 5, 8, now, 100 * kMs, 12, 2, "other")),
+            Rejection::kPolicy);
+  EXPECT_EQ(admit(chunk(nan, pp_msg_ACTION_SPACE_JOINT_POSITION, 5, 8, now, 100 * kMs, 13, 2)), Rejection::kNonFinite);
+  EXPECT_EQ(admit(chunk(huge, pp_msg_ACTION_SPACE_JOINT_POSITION, 5, 8, now, 100 * kMs, 14, 2)), Rejection::kRange);
+  EXPECT_NE(why.find("joint 3"), std::string::npos) << why;
+  EXPECT_EQ(admit(chunk(good, pp_msg_ACTION_SPACE_JOINT_POSITION, 5, 7, now, 100 * kMs, 15, 2)), Rejection::kShape);
+  EXPECT_NE(why.find("action_dim 7, expected 8"), std::string::npos) << why;
+  EXPECT_EQ(admit(chunk(good, pp_msg_ACTION_SPACE_JOINT_POSITION, 5, 8, now - 2000 * kMs, 100 * kMs, 16, 2)),
+            Rejection::kStale);
+  EXPECT_EQ(admit(chunk(good, pp_msg_ACTION_SPACE_JOINT_POSITION, 5, 8, now + 60'000 * kMs, 100 * kMs, 17, 2)),
+            Rejection::kFuture);
+  std::vector<float> delta(7 * 3, 0.0f);
+  delta[0] = 0.5f;  // half a metre in one step
+  EXPECT_EQ(admit(chunk(delta, pp_msg_ACTION_SPACE_EE_DELTA_POSE, 3, 7, now, 100 * kMs, 18, 2)), Rejection::kRange);
+  EXPECT_EQ(gate.accepted(), 1u);
+  EXPECT_EQ(gate.rejected(Rejection::kOrder), 2u);
+  for (auto r : {Rejection::kEpoch, Rejection::kPolicy, Rejection::kNonFinite, Rejection::kShape, Rejection::kStale,
+                 Rejection::kFuture}) {
+    EXPECT_EQ(gate.rejected(r), 1u) << to_string(r);
+  }
+  EXPECT_EQ(gate.rejected(Rejection::kRange), 2u);
+  // Nothing rejected reached the robot: it holds still.
+  cycles(ctl, sim, 200);
+  EXPECT_EQ(ctl.mode(), BridgeMode::kHold);
+  for (size_t j = 0; j < kJoints; ++j) EXPECT_NEAR(sim.read().q[j], q0[j], 1e-12);
+  // A restarted producer (sequence back to 1) is accepted again.
+  EXPECT_EQ(admit(chunk(good, pp_msg_ACTION_SPACE_JOINT_POSITION, 5, 8, now, 100 * kMs, 1, 1)), Rejection::kNone) << why;
+}
+
+TEST(Watchdog, EmergencyStopHoldRequestsAndReflexRecovery) {
+  SimFranka sim(stepped());
+  ControllerConfig cc;
+  Controller c(cc, sim.read());
+  const Joints q0 = sim.read().q;
+  // A long chunk moving away; e-stop in the middle: decelerate, hold, ignore chunks.
+  Plan p = constant_plan(q0, kT0, 100 * kMs, 40, kT0, 1);
+  for (int k = 0; k < 40; ++k) p.q[static_cast<size_t>(k)][0] = q0[0] + 0.02 * k;
+  c.submit(p);
+  cycles(c, sim, 500);
+  EXPECT_EQ(c.mode(), BridgeMode::kTrajectory);
+  c.set_estop(true);
+  cycles(c, sim, 1);
+  EXPECT_EQ(c.mode(), BridgeMode::kEmergencyStop);
+  c.submit(constant_plan(offset(q0, 0.1), sim.now_ns(), 100 * kMs, 10, sim.now_ns(), 2));
+  cycles(c, sim, 800);
+  EXPECT_EQ(c.mode(), BridgeMode::kEmergencyStop);
+  for (double v : sim.read().dq) EXPECT_NEAR(v, 0.0, 1e-6);
+  c.set_estop(false);
+  cycles(c, sim, 50);
+  EXPECT_EQ(c.mode(), BridgeMode::kHold);
+  // A DDS-side hold request (deadline missed / liveliness lost) stops a running chunk.
+  c.submit(constant_plan(offset(sim.read().q, 0.05), sim.now_ns(), 100 * kMs, 30, sim.now_ns(), 3));
+  cycles(c, sim, 100);
+  EXPECT_EQ(c.mode(), BridgeMode::kTrajectory);
+  c.request_hold(kHoldDeadline);
+  cycles(c, sim, 1);
+  EXPECT_EQ(c.mode(), BridgeMode::kDecelerating);
+  cycles(c, sim, 800);
+  EXPECT_EQ(c.mode(), BridgeMode::kHold);
+  // A reflex: fault until recovered, then hold where the robot stopped.
+  EXPECT_EQ(sim.violations(), 0u) << "before the reflex";
+  sim.inject_reflex();
+  cycles(c, sim, 5);
+  EXPECT_EQ(c.mode(), BridgeMode::kFault);
+  EXPECT_TRUE(c.fault());
+  sim.recover();
+  cycles(c, sim, 5);
+  EXPECT_EQ(c.mode(), BridgeMode::kHold);
+  EXPECT_FALSE(c.fault());
+  // Dropped cycles (lost packets) do not upset the robot.
+  c.submit(constant_plan(offset(sim.read().q, -0.05), sim.now_ns(), 100 * kMs, 10, sim.now_ns(), 4));
+  cycles(c, sim, 200);
+  EXPECT_EQ(sim.violations(), 0u) << "before dropping cycles";
+  sim.drop_next_cycles(3);
+  cycles(c, sim, 600);
+  EXPECT_EQ(sim.dropped(), 3u);
+  EXPECT_EQ(sim.violations(), 0u);
+  EXPECT_EQ(c.counters().safety_violations.load(), 0u);
+  EXPECT_EQ(c.counters().estops.load(), 1u);
+  EXPECT_EQ(c.counters().faults.load(), 1u);
+}
+
+TEST(RealTime, ControlCyclesAllocateNothing) {
+  SimFranka sim(stepped());
+  ControllerConfig cc;
+  cc.mode = ExecMode::kTemporalEnsemble;
+  Controller c(cc, sim.read());
+  const Joints q0 = sim.read().q;
+  cycles(c, sim, 100);
+  JointCommand cmd;
+  pp::test::AllocCounter::start();
+  for (int i = 0; i < 10'000; ++i) {
+    if (i % 100 == 0) {  // a new chunk every 100 ms, handed over lock-free
+      Plan p = constant_plan(offset(q0, 0.05 * std::sin(i * 0.001)), sim.now_ns(), 20 * kMs, 16, sim.now_ns(),
+                             static_cast<uint64_t>(i + 1));
+      c.submit(p);
+    }
+    c.on_cycle(sim.read(), sim.now_ns(), cmd);
+    sim.step(cmd);
+    (void)c.snapshot();
+  }
+  EXPECT_EQ(pp::test::AllocCounter::stop(), 0u);
+  EXPECT_EQ(c.counters().cycles.load(), 10'100u);
+  EXPECT_EQ(sim.violations(), 0u);
+}
+
+// ---------------------------------------------------------------- process
+
+std::string bridge_config(const std::string& dir, const pp::dds::ParticipantOptions& o, const std::string& extra) {
+  const std::string path = dir + "/franka_bridge.pbtxt";
+  std::ofstream(path) << "identity { service_id: \"bridge_test\" cell_id: \"cell5\" }\n"
+                      << "dds { domain_id: " << o.domain_id << " partition: \"" << o.partition
+                      << "\" cyclone_config: \"" << o.cyclone_config << "\" }\n"
+                      << "log { level: \"warn\" }\nstatus_period_s: 0.2\nstate_rate_hz: 50\n"
+                      << "chunk_deadline_ms: 400\nchunk_lease_ms: 1000\nmax_chunk_age_ms: 1000\n"
+                      << extra;
+  return path;
+}
+
+TEST(FrankaBridge, DrivesSimFrankaFromPublishedChunksAndHoldsWhenTheyStop) {
+  auto opts = pp::test::isolated();
+  const std::string dir = pp::test::temp_dir();
+  const std::string cfg = bridge_config(dir, opts, "");
+  pp::dds::Participant part(opts);
+  pp::dds::QosSpec cq = pp::dds::profile("chunks");
+  cq.deadline_ns = 400 * kMs;
+  cq.lease_ns = 1000 * kMs;
+  pp::dds::Writer<pp_msg_ActionChunk> chunks(part, cq);
+  pp::dds::Writer<pp_msg_EmergencyStop> estop(part);
+  pp::dds::Reader<pp_msg_RobotState> state(part);
+  pp::dds::Reader<pp_msg_ServiceStatus> status(part);
+  pp::dds::WaitSet ws(part);
+  pp_msg_RobotState last{};
+  bool have_state = false;
+  ws.on_data(state, [&] {
+    state.take_each([&](const pp_msg_RobotState& s, const dds_sample_info_t&) {
+      if (std::string(s.cell_id) != "cell5") return;
+      last = s;
+      have_state = true;
+    });
+  });
+  std::map<std::string, uint64_t> counters;
+  ws.on_data(status, [&] {
+    status.take_each([&](const pp_msg_ServiceStatus& s, const dds_sample_info_t&) {
+      if (std::string(s.service_kind) != "franka_bridge") return;
+      for (uint32_t i = 0; i < s.counters._length; ++i) counters[s.counters._buffer[i].name] = s.counters._buffer[i].value;
+    });
+  });
+  pp::ChildProcess svc({PP_TEST_FRANKA_BRIDGE, "--config", cfg}, dir + "/log.txt");
+  ASSERT_TRUE(chunks.wait_for_readers(1, 30 * pp::kNsPerS)) << "bridge did not start; log " << dir << "/log.txt";
+  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return have_state; }, 10 * pp::kNsPerS));
+  EXPECT_EQ(last.control_mode, pp_msg_CONTROL_MODE_HOLD);
+  double q0[7];
+  std::copy(last.q_rad, last.q_rad + 7, q0);
+
+  // Chunks at 10 Hz: joint targets 0.15 rad away on joint 1, 10 steps of 50 ms each.
+  uint64_t seq = 0;
+  auto send = [&](double target_offset, uint32_t dim) {
+    std::vector<float> a;
+    for (int k = 0; k < 10; ++k) {
+      for (int j = 0; j < 7; ++j) a.push_back(static_cast<float>(q0[j] + (j == 0 ? target_offset : 0.0)));
+      if (dim == 8) a.push_back(0.06f);
+    }
+    const int64_t now = pp::wall_ns();
+    pp_msg_ActionChunk c{};
+    pp::msgs::set_header(c.header, "test_policy", ++seq, now);
+    pp::msgs::set_string(c.cell_id, "cell5");
+    pp::msgs::set_string(c.policy_id, "test");
+    c.epoch = 1;
+    c.source_capture_ns = c.t0_ns = now;
+    c.dt_ns = 50 * kMs;
+    c.horizon = 10;
+    c.action_dim = dim;
+    c.action_space = pp_msg_ACTION_SPACE_JOINT_POSITION;
+    pp::msgs::borrow(c.payload, a.data(), a.size());
+    ASSERT_EQ(chunks.write(c), pp::dds::Status::kOk);
+  };
+  bool moving = false;
+  for (int i = 0; i < 20; ++i) {
+    send(0.15, 8);
+    pp::test::dispatch_until(ws, [] { return false; }, 100 * kMs);
+    moving = moving || last.control_mode == pp_msg_CONTROL_MODE_TRAJECTORY;
+  }
+  EXPECT_TRUE(moving);
+  EXPECT_NEAR(last.q_rad[0], q0[0] + 0.15, 0.01) << "joint 1 did not reach the target";
+  EXPECT_NEAR(last.gripper_width_m, 0.06, 0.005);
+  EXPECT_GT(last.active_chunk_seq, 0u);
+
+  // Bad chunks: wrong shape (rejected by the gate), counted; the robot keeps the last good motion.
+  send(0.15, 7);
+  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return counters["chunks_rejected_shape"] >= 1; }, 5 * pp::kNsPerS));
+
+  // Chunks stop: the last one ends 450 ms after its t0 (and the 400 ms
+  // deadline fires): the robot holds.
+  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return last.control_mode == pp_msg_CONTROL_MODE_HOLD; },
+                                       3 * pp::kNsPerS));
+  pp::test::dispatch_until(ws, [&] { return counters["deadline_missed"] >= 1; }, 3 * pp::kNsPerS);
+  EXPECT_GE(counters["deadline_missed"], 1u);
+  EXPECT_GE(counters["trajectory_ends"] + counters["hold_requests"], 1u);
+  const double held = last.q_rad[0];
+  pp::test::dispatch_until(ws, [] { return false; }, 300 * kMs);
+  EXPECT_NEAR(last.q_rad[0], held, 1e-6);
+
+  // Emergency stop: no motion from new chunks until released.
+  pp_msg_EmergencyStop e{};
+  pp::msgs::set_header(e.header, "test", 1, pp::wall_ns());
+  pp::msgs::set_string(e.cell_id, "cell5");
+  e.engaged = true;
+  pp::msgs::set_string(e.reason, "test");
+  ASSERT_EQ(estop.write(e), pp::dds::Status::kOk);
+  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return last.control_mode == pp_msg_CONTROL_MODE_EMERGENCY_STOP; },
+                                       3 * pp::kNsPerS));
+  send(0.0, 8);
+  pp::test::dispatch_until(ws, [] { return false; }, 500 * kMs);
+  EXPECT_EQ(last.control_mode, pp_msg_CONTROL_MODE_EMERGENCY_STOP);
+  EXPECT_NEAR(last.q_rad[0], held, 1e-6);
+  EXPECT_EQ(counters["safety_violations"], 0u);
+
+  svc.signal(SIGTERM);
+  ASSERT_TRUE(svc.wait_for(10000));
+  EXPECT_EQ(svc.exit_code(), 0);
+}
+
+TEST(FrankaBridge, RealTimeRequiredAndDeniedFailsLoudly) {
+  auto opts = pp::test::isolated();
+  const std::string dir = pp::test::temp_dir();
+  const std::string cfg = bridge_config(dir, opts, "realtime { sched_fifo: true priority: 80 required: true }\n");
+  // As root (CI), take CAP_SYS_NICE away so SCHED_FIFO is denied as for an
+  // unprivileged user without an rtprio limit.
+  const std::string prefix = geteuid() == 0 ? "setpriv --bounding-set -sys_nice " : "";
+  std::string log;
+  EXPECT_EQ(pp::test::run_command(prefix + PP_TEST_FRANKA_BRIDGE + " --config " + cfg, &log), 2);
+  EXPECT_NE(log.find("realtime: SCHED_FIFO priority 80 denied"), std::string::npos) << log;
+  // Not required: the bridge starts, and says it is degraded.
+  const std::string soft = bridge_config(dir, opts, "realtime { sched_fifo: true priority: 80 required: false }\n");
+  pp::ChildProcess svc({"/bin/sh", "-c", prefix + PP_TEST_FRANKA_BRIDGE + " --config " + soft}, dir + "/soft.txt");
+  pp::dds::Participant part(opts);
+  pp::dds::Reader<pp_msg_RobotState> state(part);
+  pp::dds::WaitSet ws(part);
+  bool got = false;
+  ws.on_data(state, [&] { state.take_each([&](const pp_msg_RobotState&, const dds_sample_info_t&) { got = true; }); });
+  EXPECT_TRUE(pp::test::dispatch_until(ws, [&] { return got; }, 20 * pp::kNsPerS));
+  svc.signal(SIGTERM);
+  ASSERT_TRUE(svc.wait_for(10000));
+  std::ifstream in(dir + "/soft.txt");
+  std::stringstream ss;
+  ss << in.rdbuf();
+  EXPECT_NE(ss.str().find("REAL-TIME DEGRADED"), std::string::npos) << ss.str();
+}
+
+}  // namespace
