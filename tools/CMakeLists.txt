@@ -24,3 +24,6 @@ target_link_libraries(pp_policy_run PRIVATE pp::models pp::engine pp::util pp::w
 
 add_executable(pp_bench_policy bench/policy_bench.cpp)
 target_link_libraries(pp_bench_policy PRIVATE pp::models pp::engine pp::util pp::warnings)
+
+add_executable(pp_bench_bridge bench/bridge_bench.cpp)
+target_link_libraries(pp_bench_bridge PRIVATE pp::franka_bridge pp::util pp::warnings)

@@ -290,8 +290,10 @@ Controller::Check Controller::command_safe(const JointCommand& c) const noexcept
     out_before += std::max(0.0, std::max(W.min[k] - prev_ee_[k], prev_ee_[k] - W.max[k]));
   }
   if (out_now > cfg_.workspace_tolerance_m && out_now > out_before + 1e-9) return Check::kWorkspace;
-  const double dx = p[0] - prev_ee_[0], dy = p[1] - prev_ee_[1], dz = p[2] - prev_ee_[2];
-  if (std::sqrt(dx * dx + dy * dy + dz * dz) / dt > L.ee_v_max) return Check::kWorkspace;
+  const std::array<double, 3> v{(p[0] - prev_ee_[0]) / dt, (p[1] - prev_ee_[1]) / dt, (p[2] - prev_ee_[2]) / dt};
+  if (std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) > L.ee_v_max) return Check::kWorkspace;
+  const double ax = (v[0] - prev_ee_v_[0]) / dt, ay = (v[1] - prev_ee_v_[1]) / dt, az = (v[2] - prev_ee_v_[2]) / dt;
+  if (std::sqrt(ax * ax + ay * ay + az * az) > L.ee_a_max) return Check::kWorkspace;
   return Check::kOk;
 }
 
@@ -337,6 +339,7 @@ bool Controller::on_cycle(const RobotSample& s, int64_t now_ns, JointCommand& ou
     q_ = prev_q_ = hold_q_ = s.q;
     v_ = a_ = prev_v_ = prev_a_ = Joints{};
     prev_ee_ = position(forward_kinematics(q_));
+    prev_ee_v_ = {0, 0, 0};
     out.q = q_;
     out.gripper_width_m = gripper_;
     publish(s, now_ns);
@@ -432,7 +435,10 @@ bool Controller::on_cycle(const RobotSample& s, int64_t now_ns, JointCommand& ou
     prev_v_[j] = v;
     prev_q_[j] = out.q[j];
   }
-  prev_ee_ = position(forward_kinematics(out.q));
+  const auto ee = position(forward_kinematics(out.q));
+  const double inv_dt = 1e9 / static_cast<double>(cfg_.period_ns);
+  for (size_t k = 0; k < 3; ++k) prev_ee_v_[k] = (ee[k] - prev_ee_[k]) * inv_dt;
+  prev_ee_ = ee;
   publish(s, now_ns);
   return true;
 }

@@ -144,7 +144,7 @@ class Controller final : public CycleHandler {
   Joints hold_q_{};
   double hold_g_ = 0;
   Joints prev_q_{}, prev_v_{}, prev_a_{};  // of the last command sent (safety check)
-  std::array<double, 3> prev_ee_{};
+  std::array<double, 3> prev_ee_{}, prev_ee_v_{};
 
   // seqlock-protected snapshot
   mutable std::atomic<uint64_t> snap_seq_{0};

@@ -26,6 +26,7 @@ struct RobotLimits {
   Joints ddq_max;       ///< rad/s^2
   Joints dddq_max;      ///< rad/s^3
   double ee_v_max = 1.7;      ///< m/s, translational
+  double ee_a_max = 13.0;     ///< m/s^2, translational
   double ee_w_max = 2.5;      ///< rad/s, rotational
   double gripper_max_m = 0.08;
   double gripper_speed_m_s = 0.1;
