@@ -10,10 +10,6 @@
 
 namespace pp::msgs {
 
-/// IEEE binary16 bits of `f`, round to nearest even; overflow gives inf.
-uint16_t float_to_half(float f) noexcept;
-float half_to_float(uint16_t h) noexcept;
-
 /// dst (bytes) = src as `dtype`.
 void encode_tensor(const float* src, size_t n, pp_msg_TensorDtype dtype, uint8_t* dst) noexcept;
 /// dst = src (bytes of `dtype`) as float32.
