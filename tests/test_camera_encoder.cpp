@@ -10,6 +10,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <map>
 
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -329,5 +330,89 @@ status_period_s: 0.3
   ASSERT_TRUE(svc.wait_for(10000));
   EXPECT_EQ(svc.exit_code(), 0);
   std::filesystem::remove_all(dir);
+}
+}  // namespace
+
+namespace {
+// Hot swap through `ppctl encoder swap`: the new model loads and warms in
+// the background while the old one keeps publishing; the switch happens at
+// a frame boundary (no frame lost); a failing swap keeps the old model.
+TEST(CameraEncoder, HotSwapsTheEncoderAtAFrameBoundary) {
+  auto opts = pp::test::isolated();
+  auto dir = pp::test::temp_dir();
+  const std::string cfg = write_config(dir, opts, R"(
+cameras { id: "cam0" width: 320 height: 240 fps: 30 seed: 1 }
+encoder { model_dir: ")" + shared_golden("dinov2_tiny_reg4") + R"(" threads: 1 }
+rate_hz: 20
+status_period_s: 0.2
+)");
+  pp::dds::Participant p(opts);
+  pp::dds::QosSpec deep = pp::dds::profile("features");
+  deep.depth = 512;
+  pp::dds::Reader<pp_msg_PatchFeatures> features(p, deep);
+  pp::dds::Reader<pp_msg_ServiceStatus> status(p);
+  pp::dds::WaitSet ws(p);
+  struct Seen {
+    uint64_t seq, fingerprint;
+    std::string encoder;
+    int64_t publish_ns;
+  };
+  std::vector<Seen> seen;
+  ws.on_data(features, [&] {
+    features.take_each([&](const pp_msg_PatchFeatures& s, const dds_sample_info_t&) {
+      seen.push_back({s.frame_seq, s.encoder_fingerprint, s.encoder_id, s.header.publish_ns});
+    });
+  });
+  std::map<std::string, uint64_t> counters;
+  ws.on_data(status, [&] {
+    status.take_each([&](const pp_msg_ServiceStatus& s, const dds_sample_info_t&) {
+      for (uint32_t i = 0; i < s.counters._length; ++i) counters[s.counters._buffer[i].name] = s.counters._buffer[i].value;
+    });
+  });
+  pp::ChildProcess svc({PP_TEST_CAMERA_ENCODER, "--config", cfg}, dir + "/log.txt");
+  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return seen.size() >= 5; }, 30 * pp::kNsPerS));
+  std::string dds;
+  for (const auto& a : pp::test::dds_args(opts)) dds += " '" + a + "'";
+  std::string out;
+  const std::string swiglu = shared_golden("dinov2_tiny_swiglu");
+  ASSERT_EQ(pp::test::run_command(std::string(PP_TEST_PPCTL) + dds + " encoder swap --target enc_test --model " +
+                                      swiglu + " --timeout-s 60",
+                                  &out),
+            0)
+      << out;
+  EXPECT_NE(out.find("switched after"), std::string::npos) << out;
+  ASSERT_TRUE(pp::test::dispatch_until(
+      ws, [&] { return !seen.empty() && seen.back().encoder == "dinov2_tiny_swiglu" && seen.size() >= 8; },
+      10 * pp::kNsPerS));
+  // A swap that cannot load: reported as failed, the current model keeps serving.
+  ASSERT_EQ(pp::test::run_command(std::string(PP_TEST_PPCTL) + dds + " encoder swap --target enc_test --model " + dir +
+                                      "/no-such-model --timeout-s 30",
+                                  &out),
+            1)
+      << out;
+  EXPECT_NE(out.find("failed; still serving dinov2_tiny_swiglu"), std::string::npos) << out;
+  const size_t n = seen.size();
+  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return seen.size() >= n + 4 && counters["encoder_swap_failures"] >= 1; },
+                                       10 * pp::kNsPerS));
+  svc.signal(SIGTERM);
+  ASSERT_TRUE(svc.wait_for(10000));
+  // Every frame arrived, old model then new: one switch, at a frame boundary.
+  int switches = 0;
+  int64_t max_gap = 0;
+  for (size_t i = 1; i < seen.size(); ++i) {
+    EXPECT_EQ(seen[i].seq, seen[i - 1].seq + 1) << "frame lost or reordered at " << i;
+    if (seen[i].encoder != seen[i - 1].encoder) {
+      ++switches;
+      EXPECT_EQ(seen[i - 1].encoder, "dinov2_tiny_reg4");
+      EXPECT_NE(seen[i].fingerprint, seen[i - 1].fingerprint);
+    }
+    max_gap = std::max(max_gap, seen[i].publish_ns - seen[i - 1].publish_ns);
+  }
+  EXPECT_EQ(switches, 1);
+  EXPECT_EQ(seen.back().encoder, "dinov2_tiny_swiglu");
+  EXPECT_LT(max_gap, 1000 * pp::kNsPerMs) << "the stream stalled during the swap";
+  std::printf("feature stream: %zu frames, largest gap between frames %.1f ms (period 50 ms)\n", seen.size(),
+              static_cast<double>(max_gap) / 1e6);
+  EXPECT_EQ(counters["encoder_swaps"], 1u);
 }
 }  // namespace

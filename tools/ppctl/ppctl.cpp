@@ -3,6 +3,8 @@
 //   ppctl list                 participants, topics, types and endpoints (built-in topics)
 //   ppctl echo TOPIC           one decoded line per sample
 //   ppctl hz TOPIC             rate, sample size and age per window
+//   ppctl encoder swap --target SERVICE --model DIR   hot-swap a camera-encoder's model
+//   ppctl encoder cancel|report --target SERVICE
 //
 // Exit codes: 0 ok, 1 nothing received before --timeout, 2 bad usage.
 
@@ -19,6 +21,8 @@
 #include "pp/dds/endpoint.hpp"
 #include "pp/dds/waitset.hpp"
 #include "pp/msgs/registry.hpp"
+#include "pp/msgs/sample.hpp"
+#include "pp/msgs/types.hpp"
 #include "pp/util/args.hpp"
 #include "pp/util/process.hpp"
 #include "pp/util/stats.hpp"
@@ -27,11 +31,16 @@
 namespace {
 
 const char* kUsage =
-    "usage: ppctl [flags] list | echo TOPIC | hz TOPIC\n"
+    "usage: ppctl [flags] list | echo TOPIC | hz TOPIC | encoder swap|cancel|report --target SERVICE [--model DIR]\n"
     "\n"
     "  list              participants, topics, types and endpoints on the domain\n"
     "  echo TOPIC        print a one-line summary of each sample\n"
     "  hz TOPIC          print rate, sample size and age (now - header.publish_ns) per window\n"
+    "  encoder swap      make camera-encoder SERVICE load the HF model folder DIR (a path on its\n"
+    "                    host) in the background and switch to it; waits for the outcome\n"
+    "                    (--timeout-s, default 120) and prints it; exit 0 switched, 1 failed\n"
+    "  encoder cancel    abandon a pending swap; encoder report: print the encoder's status\n"
+    "  --f16             encoder swap: publish f16 features from the new model\n"
     "\n"
     "TOPIC is a topic name (pp/patch_features) or a type name (PatchFeatures).\n"
     "\n"
@@ -186,12 +195,82 @@ int cmd_hz(pp::dds::Participant& participant, const pp::msgs::TopicInfo& info, c
   return n > 0 ? 0 : 1;
 }
 
+// Sends an EncoderCommand and follows the target's EncoderStatus to the outcome.
+int cmd_encoder(pp::dds::Participant& p, const pp::Args& args) {
+  const auto& pos = args.positional();
+  if (pos.size() != 2 || (pos[1] != "swap" && pos[1] != "cancel" && pos[1] != "report")) {
+    std::fprintf(stderr, "ppctl encoder: expected swap, cancel or report\n");
+    return 2;
+  }
+  if (!args.has("target")) {
+    std::fprintf(stderr, "ppctl encoder: --target SERVICE (the camera-encoder's identity.service_id) is required\n");
+    return 2;
+  }
+  const std::string target = args.get("target"), verb = pos[1];
+  if (verb == "swap" && !args.has("model")) {
+    std::fprintf(stderr, "ppctl encoder swap: --model DIR is required\n");
+    return 2;
+  }
+  pp::dds::Writer<pp_msg_EncoderCommand> writer(p);
+  pp::dds::Reader<pp_msg_EncoderStatus> reader(p);
+  pp::dds::WaitSet ws(p);
+  const double timeout_s = args.get_double("timeout-s", 120.0);
+  if (!writer.wait_for_readers(1, static_cast<int64_t>(std::min(timeout_s, 10.0) * 1e9))) {
+    std::fprintf(stderr, "ppctl encoder: no camera-encoder is listening for commands\n");
+    return 1;
+  }
+  pp_msg_EncoderCommand c{};
+  const uint64_t id = static_cast<uint64_t>(pp::wall_ns());
+  pp::msgs::set_header(c.header, "ppctl", 1, pp::wall_ns());
+  pp::msgs::set_string(c.target_service_id, target);
+  c.command_id = id;
+  c.kind = verb == "swap" ? pp_msg_ENCODER_COMMAND_SWAP : verb == "cancel" ? pp_msg_ENCODER_COMMAND_CANCEL
+                                                                            : pp_msg_ENCODER_COMMAND_REPORT;
+  pp::msgs::set_string(c.model_dir, args.get("model", ""));
+  c.output_dtype = args.has("f16") ? pp_msg_TENSOR_DTYPE_F16 : pp_msg_TENSOR_DTYPE_F32;
+  if (writer.write(c) != pp::dds::Status::kOk) {
+    std::fprintf(stderr, "ppctl encoder: writing the command failed\n");
+    return 1;
+  }
+  int rc = -1;
+  const int64_t t0 = pp::mono_ns();
+  ws.on_data(reader, [&] {
+    reader.take_each([&](const pp_msg_EncoderStatus& s, const dds_sample_info_t&) {
+      if (target != s.service_id) return;
+      const bool ours = s.last_command_id == id;
+      std::printf("%s: state %d, serving %s (%016llx), last command %s result %d: %s\n", s.service_id, s.state,
+                  s.encoder_id, static_cast<unsigned long long>(s.encoder_fingerprint), ours ? "ours" : "other",
+                  s.last_result, s.message);
+      if (verb == "report") rc = 0;
+      if (!ours) return;
+      if (s.last_result == pp_msg_COMMAND_RESULT_SUCCEEDED) {
+        std::printf("switched after %.0f ms (load %.0f ms, warm-up %.0f ms)\n",
+                    static_cast<double>(pp::mono_ns() - t0) / 1e6, static_cast<double>(s.load_ns) / 1e6,
+                    static_cast<double>(s.warm_ns) / 1e6);
+        rc = 0;
+      } else if (s.last_result == pp_msg_COMMAND_RESULT_FAILED || s.last_result == pp_msg_COMMAND_RESULT_REJECTED) {
+        rc = 1;
+      }
+    });
+  });
+  while (rc < 0 && !g_shutdown.requested() &&
+         static_cast<double>(pp::mono_ns() - t0) < timeout_s * 1e9) {
+    ws.dispatch(100 * pp::kNsPerMs);
+  }
+  if (rc < 0) {
+    std::fprintf(stderr, "ppctl encoder: no outcome within %.0f s\n", timeout_s);
+    return 1;
+  }
+  return rc;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
   try {
-    pp::Args args(argc, argv, {"domain", "partition", "cyclone", "wait-ms", "count", "timeout-s", "window-s"},
-                  {"help"});
+    pp::Args args(argc, argv,
+                  {"domain", "partition", "cyclone", "wait-ms", "count", "timeout-s", "window-s", "target", "model"},
+                  {"help", "f16"});
     if (args.has("help") || args.positional().empty()) {
       std::printf("%s%s", kUsage, pp::tools::kDdsFlagsHelp);
       return args.has("help") ? 0 : 2;
@@ -209,14 +288,15 @@ int main(int argc, char** argv) {
                      args.positional()[1].c_str(), pp::msgs::topic_names().c_str());
         return 2;
       }
-    } else if (cmd != "list") {
-      std::fprintf(stderr, "ppctl: unknown command '%s'; expected list, echo or hz\n", cmd.c_str());
+    } else if (cmd != "list" && cmd != "encoder") {
+      std::fprintf(stderr, "ppctl: unknown command '%s'; expected list, echo, hz or encoder\n", cmd.c_str());
       return 2;
     }
     // Before any DDS thread exists, so that every thread inherits the mask.
     pp::ShutdownSignal signals([](int) { g_shutdown.request(); });
     pp::dds::Participant participant(pp::tools::dds_options(args, "ppctl"));
     if (cmd == "list") return cmd_list(participant, args);
+    if (cmd == "encoder") return cmd_encoder(participant, args);
     if (cmd == "echo") return cmd_echo(participant, *info, args);
     return cmd_hz(participant, *info, args);
   } catch (const pp::Error& e) {

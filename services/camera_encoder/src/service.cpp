@@ -5,6 +5,8 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <mutex>
+#include <thread>
 
 #include "pp/camera_encoder/camera.hpp"
 #include "pp/dds/endpoint.hpp"
@@ -23,49 +25,35 @@
 
 namespace pp::camera_encoder {
 
-struct EncoderService::Impl {
-  config::CameraEncoderConfig cfg;
+// One encoder, ready to serve: its backend (each loaded encoder has its own,
+// so a new one can be loaded and warmed while the old one serves), model,
+// preprocessing, identity and the per-frame buffers its shapes need.
+struct LoadedEncoder {
   std::unique_ptr<engine::Backend> backend;
   std::unique_ptr<models::Dinov2> model;
   std::unique_ptr<vision::Preprocessor> preprocess;
-  std::unique_ptr<dds::Participant> participant;
-  std::unique_ptr<dds::Writer<pp_msg_PatchFeatures>> features_writer;
-  std::unique_ptr<dds::Writer<pp_msg_ServiceStatus>> status_writer;
-  // After the participant: destroyed (camera threads joined) before it, as
-  // DDS cameras use its readers.
-  std::unique_ptr<MultiViewCapture> capture;
-  std::atomic<bool> stop{false};
+  std::string model_dir, encoder_id;
   uint64_t fingerprint = 0;
   int64_t image_h = 0, image_w = 0;
   pp_msg_TensorDtype dtype = pp_msg_TENSOR_DTYPE_F32;
-
-  // per-frame buffers, sized at start
-  std::vector<Frame> frames;
-  std::vector<uint64_t> last_seq;
   std::vector<float> pixels;
   std::vector<uint8_t> payload, cls, pooled;
-  std::vector<int64_t> capture_ns;
-  std::vector<char> view_ids;
-
-  // statistics
-  LatencyWindow lat_preprocess{1024}, lat_encode{1024}, lat_capture_to_publish{1024};
-  RateMeter rate_out;
-  uint64_t published = 0, write_failures = 0, skew_waits = 0, bad_frames = 0;
-  std::string last_problem;
-  service::StatusReport report;
-  explicit Impl(const config::CameraEncoderConfig& c)
-      : cfg(c), report(c.identity().service_id(), "camera_encoder", c.identity().cell_id()) {}
+  int64_t load_ns = 0, warm_ns = 0;
 };
 
-EncoderService::EncoderService(const config::CameraEncoderConfig& cfg) : impl_(std::make_unique<Impl>(cfg)) {
-  Impl& m = *impl_;
-  const auto& enc = cfg.encoder();
+namespace {
+
+// Loads `enc` for the configured cameras and warms it with one forward
+// pass. Throws pp::Error / ConfigError naming what is wrong.
+std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& enc, const config::CameraEncoderConfig& cfg,
+                                            pp_msg_TensorDtype dtype) {
+  auto e = std::make_unique<LoadedEncoder>();
+  const int64_t t_load = mono_ns();
   if (enc.backend() != "cpu") {
     throw ConfigError("encoder.backend: expected \"cpu\" (the CUDA backend is a later issue), got \"" + enc.backend() +
                       "\"");
   }
-  m.backend = engine::make_cpu_backend(static_cast<int>(enc.threads()));
-
+  e->backend = engine::make_cpu_backend(static_cast<int>(enc.threads()));
   // Preprocessing: the model folder's preprocessor_config.json, else DINOv2's.
   const std::string pp_json = enc.model_dir() + "/preprocessor_config.json";
   vision::PreprocessConfig pc;
@@ -99,8 +87,7 @@ EncoderService::EncoderService(const config::CameraEncoderConfig& cfg) : impl_(s
       pc.std[k] = pr.std(k);
     }
   }
-  m.preprocess = std::make_unique<vision::Preprocessor>(pc);
-  if (cfg.cameras_size() < 1) throw ConfigError("cameras: expected at least one camera");
+  e->preprocess = std::make_unique<vision::Preprocessor>(pc);
   const auto out0 = pc.output_size(cfg.cameras(0).height(), cfg.cameras(0).width());
   for (const auto& cam : cfg.cameras()) {
     const auto rs = pc.resized_size(cam.height(), cam.width());
@@ -115,36 +102,109 @@ EncoderService::EncoderService(const config::CameraEncoderConfig& cfg) : impl_(s
                         "'; all views of a cell must give the same input size");
     }
   }
-  m.image_h = out0.first;
-  m.image_w = out0.second;
+  e->image_h = out0.first;
+  e->image_w = out0.second;
 
   models::Dinov2Options mo;
   mo.interpolation = enc.pos_embed_interpolation() == config::EncoderSpec::OFFSET ? models::PosEmbedInterpolation::kOffset
                                                                                    : models::PosEmbedInterpolation::kSize;
   mo.max_batch = cfg.cameras_size();
-  mo.image_h = m.image_h;
-  mo.image_w = m.image_w;
-  const int64_t t0 = mono_ns();
-  m.model = std::make_unique<models::Dinov2>(enc.model_dir(), mo, *m.backend);
-  spdlog::info("loaded {} ({} layers, D={}) from {} in {:.0f} ms", m.model->config().model_type,
-               m.model->config().layers, m.model->config().hidden, enc.model_dir(),
-               static_cast<double>(mono_ns() - t0) / 1e6);
+  mo.image_h = e->image_h;
+  mo.image_w = e->image_w;
+  e->model = std::make_unique<models::Dinov2>(enc.model_dir(), mo, *e->backend);
   {
     // Encoder identity = weights + interpolation (model) + preprocessing.
-    const uint64_t parts[2] = {m.model->fingerprint(), m.preprocess->fingerprint()};
-    m.fingerprint = hash64(parts, sizeof(parts));
+    const uint64_t parts[2] = {e->model->fingerprint(), e->preprocess->fingerprint()};
+    e->fingerprint = hash64(parts, sizeof(parts));
   }
-  m.dtype = cfg.output_dtype() == config::CameraEncoderConfig::F16 ? pp_msg_TENSOR_DTYPE_F16 : pp_msg_TENSOR_DTYPE_F32;
-
+  e->model_dir = enc.model_dir();
+  e->encoder_id = std::filesystem::path(enc.model_dir()).filename().string();
+  if (e->encoder_id.empty() || e->encoder_id.size() > pp_msg_MAX_ID_LEN) {
+    throw ConfigError("encoder.model_dir: the folder name is the encoder id and must be 1..63 characters, got \"" +
+                      e->encoder_id + "\"");
+  }
+  e->dtype = dtype;
   // Buffers for the worst case (all views), once.
   const size_t V = static_cast<size_t>(cfg.cameras_size());
-  const int64_t p = m.model->config().patch, D = m.model->config().hidden;
-  const size_t N = static_cast<size_t>((m.image_h / p) * (m.image_w / p));
-  const size_t es = m.dtype == pp_msg_TENSOR_DTYPE_F32 ? 4 : 2;
-  m.pixels.resize(V * 3 * static_cast<size_t>(m.image_h * m.image_w));
-  m.payload.resize(V * N * static_cast<size_t>(D) * es);
-  m.cls.resize(V * static_cast<size_t>(D) * es);
-  m.pooled.resize(V * static_cast<size_t>(D) * es);
+  const int64_t p = e->model->config().patch, D = e->model->config().hidden;
+  const size_t N = static_cast<size_t>((e->image_h / p) * (e->image_w / p));
+  const size_t es = dtype == pp_msg_TENSOR_DTYPE_F32 ? 4 : 2;
+  e->pixels.assign(V * 3 * static_cast<size_t>(e->image_h * e->image_w), 0.0f);
+  e->payload.resize(V * N * static_cast<size_t>(D) * es);
+  e->cls.resize(V * static_cast<size_t>(D) * es);
+  e->pooled.resize(V * static_cast<size_t>(D) * es);
+  e->load_ns = mono_ns() - t_load;
+  // Warm-up: one forward pass of the full batch (page faults, scratch).
+  const int64_t t_warm = mono_ns();
+  e->model->forward(e->pixels.data(), static_cast<int64_t>(V), e->image_h, e->image_w);
+  e->warm_ns = mono_ns() - t_warm;
+  spdlog::info("loaded {} ({}, {} layers, D={}) from {} in {:.0f} ms, warmed in {:.0f} ms, fingerprint {:016x}",
+               e->encoder_id, e->model->config().model_type, e->model->config().layers, D, enc.model_dir(),
+               static_cast<double>(e->load_ns) / 1e6, static_cast<double>(e->warm_ns) / 1e6, e->fingerprint);
+  return e;
+}
+
+}  // namespace
+
+struct EncoderService::Impl {
+  config::CameraEncoderConfig cfg;
+  std::unique_ptr<LoadedEncoder> enc;  // serving
+  std::unique_ptr<dds::Participant> participant;
+  std::unique_ptr<dds::Writer<pp_msg_PatchFeatures>> features_writer;
+  std::unique_ptr<dds::Writer<pp_msg_ServiceStatus>> status_writer;
+  std::unique_ptr<dds::Reader<pp_msg_EncoderCommand>> command_reader;
+  std::unique_ptr<dds::Writer<pp_msg_EncoderStatus>> encoder_status_writer;
+  // After the participant: destroyed (camera threads joined) before it, as
+  // DDS cameras use its readers.
+  std::unique_ptr<MultiViewCapture> capture;
+  std::atomic<bool> stop{false};
+
+  // Hot swap: a loader thread builds the next encoder; the encode loop
+  // switches to it at a frame boundary.
+  std::thread loader;
+  std::mutex swap_mutex;                 // guards next, swap_error, pending_* (never held while encoding)
+  std::unique_ptr<LoadedEncoder> next;   // loaded and warmed, waiting for the switch
+  std::string swap_error;
+  bool loading = false, cancelled = false;
+  std::string pending_dir, pending_id;
+  uint64_t pending_command = 0, last_command = 0;
+  pp_msg_CommandResult last_result = pp_msg_COMMAND_RESULT_NONE;
+  std::string last_message;
+  int64_t switched_ns = 0, last_load_ns = 0, last_warm_ns = 0;
+  uint64_t status_seq = 0, swaps = 0, swap_failures = 0;
+
+  // per-frame buffers, sized at start
+  std::vector<Frame> frames;
+  std::vector<uint64_t> last_seq;
+  std::vector<int64_t> capture_ns;
+  std::vector<char> view_ids;
+
+  // statistics
+  LatencyWindow lat_preprocess{1024}, lat_encode{1024}, lat_capture_to_publish{1024};
+  RateMeter rate_out;
+  uint64_t published = 0, write_failures = 0, skew_waits = 0, bad_frames = 0;
+  std::string last_problem;
+  service::StatusReport report;
+  explicit Impl(const config::CameraEncoderConfig& c)
+      : cfg(c), report(c.identity().service_id(), "camera_encoder", c.identity().cell_id()) {}
+  ~Impl() {
+    if (loader.joinable()) loader.join();
+  }
+
+  void publish_encoder_status();
+  void on_command(const pp_msg_EncoderCommand& c);
+  void maybe_switch();
+};
+
+EncoderService::EncoderService(const config::CameraEncoderConfig& cfg) : impl_(std::make_unique<Impl>(cfg)) {
+  Impl& m = *impl_;
+  m.enc = load_encoder(cfg.encoder(), cfg,
+                       cfg.output_dtype() == config::CameraEncoderConfig::F16 ? pp_msg_TENSOR_DTYPE_F16
+                                                                               : pp_msg_TENSOR_DTYPE_F32);
+  m.last_load_ns = m.enc->load_ns;
+  m.last_warm_ns = m.enc->warm_ns;
+
+  const size_t V = static_cast<size_t>(cfg.cameras_size());
   m.capture_ns.resize(V);
   m.view_ids.assign(V * sizeof(pp_msg_Id), '\0');
   m.last_seq.assign(V, 0);
@@ -159,15 +219,132 @@ EncoderService::EncoderService(const config::CameraEncoderConfig& cfg) : impl_(s
   const dds::QosSpec fq = service::qos(cfg.dds(), "features");
   m.features_writer = std::make_unique<dds::Writer<pp_msg_PatchFeatures>>(*m.participant, fq, eo);
   m.status_writer = std::make_unique<dds::Writer<pp_msg_ServiceStatus>>(*m.participant);
+  m.command_reader = std::make_unique<dds::Reader<pp_msg_EncoderCommand>>(*m.participant, service::qos(cfg.dds(), "commands"), eo);
+  m.encoder_status_writer = std::make_unique<dds::Writer<pp_msg_EncoderStatus>>(*m.participant);
 
   std::vector<std::unique_ptr<CameraSource>> cams;
   for (const auto& cam : cfg.cameras()) cams.push_back(make_camera(cam, m.participant.get()));
   m.capture = std::make_unique<MultiViewCapture>(std::move(cams));
 }
 
+void EncoderService::Impl::publish_encoder_status() {
+  pp_msg_EncoderStatus st{};
+  msgs::set_header(st.header, cfg.identity().service_id(), ++status_seq, wall_ns());
+  msgs::set_string(st.service_id, cfg.identity().service_id());
+  std::lock_guard<std::mutex> lock(swap_mutex);
+  st.state = loading ? (next ? pp_msg_ENCODER_STATE_WARMING : pp_msg_ENCODER_STATE_LOADING)
+             : last_result == pp_msg_COMMAND_RESULT_FAILED ? pp_msg_ENCODER_STATE_FAILED
+                                                          : pp_msg_ENCODER_STATE_SERVING;
+  msgs::set_string(st.encoder_id, enc->encoder_id);
+  st.encoder_fingerprint = enc->fingerprint;
+  msgs::set_string(st.model_dir, enc->model_dir.substr(0, 1023));
+  msgs::set_string(st.pending_encoder_id, loading ? pending_id : std::string());
+  st.last_command_id = last_command;
+  st.last_result = last_result;
+  msgs::set_string(st.message, last_message.substr(0, 1023));
+  st.load_ns = last_load_ns;
+  st.warm_ns = last_warm_ns;
+  st.switched_ns = switched_ns;
+  encoder_status_writer->write(st);
+}
+
+void EncoderService::Impl::on_command(const pp_msg_EncoderCommand& c) {
+  if (cfg.identity().service_id() != c.target_service_id) return;
+  std::unique_lock<std::mutex> lock(swap_mutex);
+  switch (c.kind) {
+    case pp_msg_ENCODER_COMMAND_REPORT:
+      break;
+    case pp_msg_ENCODER_COMMAND_CANCEL:
+      if (loading) {
+        cancelled = true;
+        last_command = c.command_id;
+        last_result = pp_msg_COMMAND_RESULT_SUCCEEDED;
+        last_message = "swap to " + pending_id + " cancelled";
+      }
+      break;
+    case pp_msg_ENCODER_COMMAND_SWAP: {
+      last_command = c.command_id;
+      if (loading) {
+        last_result = pp_msg_COMMAND_RESULT_REJECTED;
+        last_message = "a swap to " + pending_id + " is in progress (cancel it first)";
+        spdlog::warn("encoder command {}: {}", c.command_id, last_message);
+        break;
+      }
+      config::EncoderSpec spec = cfg.encoder();
+      spec.set_model_dir(c.model_dir);
+      const pp_msg_TensorDtype dtype = c.output_dtype == pp_msg_TENSOR_DTYPE_F16 ? pp_msg_TENSOR_DTYPE_F16
+                                                                                 : pp_msg_TENSOR_DTYPE_F32;
+      loading = true;
+      cancelled = false;
+      pending_dir = c.model_dir;
+      pending_id = std::filesystem::path(pending_dir).filename().string();
+      pending_command = c.command_id;
+      last_result = pp_msg_COMMAND_RESULT_ACCEPTED;
+      last_message = "loading " + pending_dir;
+      spdlog::info("encoder command {}: swap to {} (loading in the background)", c.command_id, pending_dir);
+      if (loader.joinable()) loader.join();  // the previous loader has finished (loading was false)
+      loader = std::thread([this, spec, dtype] {
+        std::unique_ptr<LoadedEncoder> e;
+        std::string error;
+        try {
+          e = load_encoder(spec, cfg, dtype);
+        } catch (const std::exception& ex) {
+          error = ex.what();
+        }
+        std::lock_guard<std::mutex> l(swap_mutex);
+        if (cancelled) {
+          loading = false;
+          return;
+        }
+        if (!e) {
+          loading = false;
+          swap_error = error.empty() ? "unknown error" : error;
+          return;
+        }
+        next = std::move(e);  // switched by the encode loop at the next frame boundary
+      });
+      break;
+    }
+  }
+  lock.unlock();
+  publish_encoder_status();
+}
+
+void EncoderService::Impl::maybe_switch() {
+  std::unique_ptr<LoadedEncoder> old;
+  {
+    std::lock_guard<std::mutex> lock(swap_mutex);
+    if (!swap_error.empty()) {
+      ++swap_failures;
+      last_result = pp_msg_COMMAND_RESULT_FAILED;
+      last_message = "swap to " + pending_dir + " failed; still serving " + enc->encoder_id + ": " + swap_error;
+      spdlog::error("{}", last_message);
+      swap_error.clear();
+    } else if (next) {
+      old = std::move(enc);
+      enc = std::move(next);
+      loading = false;
+      ++swaps;
+      switched_ns = wall_ns();
+      last_load_ns = enc->load_ns;
+      last_warm_ns = enc->warm_ns;
+      last_result = pp_msg_COMMAND_RESULT_SUCCEEDED;
+      last_message = "serving " + enc->encoder_id + " (was " + old->encoder_id + ")";
+      spdlog::info("encoder switched: {} (fingerprint {:016x})", last_message, enc->fingerprint);
+    } else {
+      return;
+    }
+  }
+  publish_encoder_status();
+  // `old` (its weights and buffers) is freed here, between frames.
+}
+
 EncoderService::~EncoderService() = default;
 
-uint64_t EncoderService::fingerprint() const noexcept { return impl_->fingerprint; }
+uint64_t EncoderService::fingerprint() const noexcept {
+  std::lock_guard<std::mutex> lock(impl_->swap_mutex);
+  return impl_->enc->fingerprint;
+}
 
 void EncoderService::stop() noexcept { impl_->stop = true; }
 
@@ -178,13 +355,14 @@ int EncoderService::run() {
   const int64_t status_period = static_cast<int64_t>(cfg.status_period_s() * 1e9);
   const int64_t skew = static_cast<int64_t>(cfg.max_view_skew_ms() * 1e6);
   const size_t V = m.capture->views();
-  const int64_t D = m.model->config().hidden;
   log::RateLimiter warn_limit(5 * kNsPerS);
   int64_t next = mono_ns();
   int64_t next_status = next + status_period;
   uint64_t frame_seq = 0;
   spdlog::info("publishing {} views at {:.1f} Hz as {} ({}x{} input), fingerprint {:016x}", V, cfg.rate_hz(),
-               m.dtype == pp_msg_TENSOR_DTYPE_F16 ? "f16" : "f32", m.image_h, m.image_w, m.fingerprint);
+               m.enc->dtype == pp_msg_TENSOR_DTYPE_F16 ? "f16" : "f32", m.enc->image_h, m.enc->image_w,
+               m.enc->fingerprint);
+  m.publish_encoder_status();
 
   while (!m.stop) {
     // Wait for the next tick; then for a fresh, consistent set of views
@@ -193,6 +371,11 @@ int EncoderService::run() {
     clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr);
     next += period;
     if (next < mono_ns()) next = mono_ns();  // fell behind: skip ticks, do not burst
+    // Hot swap: commands, then (at this frame boundary) a loaded encoder.
+    m.command_reader->take_each([&](const pp_msg_EncoderCommand& c, const dds_sample_info_t&) { m.on_command(c); });
+    m.maybe_switch();
+    LoadedEncoder& e = *m.enc;
+    const int64_t D = e.model->config().hidden;
     bool got = false;
     while (!m.stop && mono_ns() < next) {
       if (m.capture->latest(m.frames, m.last_seq, skew)) {
@@ -213,17 +396,17 @@ int EncoderService::run() {
         if (f.width <= 0 || f.height <= 0 || f.pixels.size() != static_cast<size_t>(f.width * f.height * 3)) {
           bad_frame = "camera " + m.capture->view_id(v) + ": frame of " + std::to_string(f.pixels.size()) +
                       " bytes for " + std::to_string(f.width) + "x" + std::to_string(f.height) + "x3";
-        } else if (m.preprocess->config().output_size(f.height, f.width) != std::make_pair(m.image_h, m.image_w)) {
+        } else if (e.preprocess->config().output_size(f.height, f.width) != std::make_pair(e.image_h, e.image_w)) {
           bad_frame = "camera " + m.capture->view_id(v) + ": " + std::to_string(f.width) + "x" +
                       std::to_string(f.height) + " frame preprocesses to another size than the configured " +
-                      std::to_string(m.image_w) + "x" + std::to_string(m.image_h) + " input";
+                      std::to_string(e.image_w) + "x" + std::to_string(e.image_h) + " input";
         } else {
-          const auto rs = m.preprocess->config().resized_size(f.height, f.width);
-          if (rs.first < m.image_h || rs.second < m.image_w) {
+          const auto rs = e.preprocess->config().resized_size(f.height, f.width);
+          if (rs.first < e.image_h || rs.second < e.image_w) {
             bad_frame = "camera " + m.capture->view_id(v) + ": " + std::to_string(f.width) + "x" +
                         std::to_string(f.height) + " frame resizes to " + std::to_string(rs.second) + "x" +
-                        std::to_string(rs.first) + ", smaller than the " + std::to_string(m.image_w) + "x" +
-                        std::to_string(m.image_h) + " crop";
+                        std::to_string(rs.first) + ", smaller than the " + std::to_string(e.image_w) + "x" +
+                        std::to_string(e.image_h) + " crop";
           }
         }
       }
@@ -236,26 +419,26 @@ int EncoderService::run() {
       ++m.skew_waits;
     } else {
       const int64_t t_pre = mono_ns();
-      const size_t plane = static_cast<size_t>(3 * m.image_h * m.image_w);
+      const size_t plane = static_cast<size_t>(3 * e.image_h * e.image_w);
       for (size_t v = 0; v < V; ++v) {
         const Frame& f = m.frames[v];
-        m.preprocess->run(f.pixels.data(), f.height, f.width, f.order, m.pixels.data() + v * plane);
+        e.preprocess->run(f.pixels.data(), f.height, f.width, f.order, e.pixels.data() + v * plane);
         m.capture_ns[v] = f.capture_ns;
       }
       const int64_t t_enc = mono_ns();
       const int64_t enc_start_wall = wall_ns();
-      auto out = m.model->forward(m.pixels.data(), static_cast<int64_t>(V), m.image_h, m.image_w);
+      auto out = e.model->forward(e.pixels.data(), static_cast<int64_t>(V), e.image_h, e.image_w);
       const int64_t enc_end_wall = wall_ns();
       const int64_t t_done = mono_ns();
       m.lat_preprocess.record(t_enc - t_pre);
       m.lat_encode.record(t_done - t_enc);
 
       const size_t tokens = static_cast<size_t>(out.batch * out.patches * out.dim);
-      const size_t es = m.dtype == pp_msg_TENSOR_DTYPE_F32 ? 4 : 2;
-      msgs::encode_tensor(out.patch_tokens, tokens, m.dtype, m.payload.data());
+      const size_t es = e.dtype == pp_msg_TENSOR_DTYPE_F32 ? 4 : 2;
+      msgs::encode_tensor(out.patch_tokens, tokens, e.dtype, e.payload.data());
       const size_t vec = static_cast<size_t>(out.batch * D);
-      if (cfg.publish_cls()) msgs::encode_tensor(out.cls, vec, m.dtype, m.cls.data());
-      if (cfg.publish_pooled()) msgs::encode_tensor(out.pooled, vec, m.dtype, m.pooled.data());
+      if (cfg.publish_cls()) msgs::encode_tensor(out.cls, vec, e.dtype, e.cls.data());
+      if (cfg.publish_pooled()) msgs::encode_tensor(out.pooled, vec, e.dtype, e.pooled.data());
 
       pp_msg_PatchFeatures s{};
       int64_t oldest = m.capture_ns[0];
@@ -267,16 +450,16 @@ int EncoderService::run() {
       msgs::borrow(s.view_ids, reinterpret_cast<pp_msg_Id*>(m.view_ids.data()), V);
       s.encode_start_ns = enc_start_wall;
       s.encode_end_ns = enc_end_wall;
-      msgs::set_string(s.encoder_id, std::filesystem::path(cfg.encoder().model_dir()).filename().string());
-      s.encoder_fingerprint = m.fingerprint;
+      msgs::set_string(s.encoder_id, e.encoder_id);
+      s.encoder_fingerprint = e.fingerprint;
       s.num_views = static_cast<uint16_t>(V);
       s.grid_h = static_cast<uint16_t>(out.grid_h);
       s.grid_w = static_cast<uint16_t>(out.grid_w);
       s.token_dim = static_cast<uint16_t>(out.dim);
-      s.dtype = m.dtype;
-      msgs::borrow(s.payload, m.payload.data(), tokens * es);
-      msgs::borrow(s.cls, m.cls.data(), cfg.publish_cls() ? vec * es : 0);
-      msgs::borrow(s.pooled, m.pooled.data(), cfg.publish_pooled() ? vec * es : 0);
+      s.dtype = e.dtype;
+      msgs::borrow(s.payload, e.payload.data(), tokens * es);
+      msgs::borrow(s.cls, e.cls.data(), cfg.publish_cls() ? vec * es : 0);
+      msgs::borrow(s.pooled, e.pooled.data(), cfg.publish_pooled() ? vec * es : 0);
       const dds::Status st = m.features_writer->write(s);
       if (st == dds::Status::kOk) {
         ++m.published;
@@ -309,8 +492,11 @@ int EncoderService::run() {
         r.counter(m.capture->view_id(v) + "_errors", vc.errors);
         if (vc.ended || vc.errors) problem = "camera " + m.capture->view_id(v) + ": " + vc.last_error;
       }
+      r.counter("encoder_swaps", m.swaps);
+      r.counter("encoder_swap_failures", m.swap_failures);
       r.publish(*m.status_writer, problem.empty() ? pp_msg_SERVICE_STATE_RUNNING : pp_msg_SERVICE_STATE_DEGRADED,
                 problem, status_period);
+      m.publish_encoder_status();
     }
   }
   spdlog::info("stopping: {} feature samples published, {} write failures", m.published, m.write_failures);

@@ -4,9 +4,17 @@
 /// views as one batch -> publish PatchFeatures, at the configured rate, with
 /// per-stage timings in ServiceStatus.
 ///
-/// Threads: one per camera (capture), and the thread that calls run()
-/// (preprocess, encode, publish, status). stop() may be called from any
-/// thread, including a signal-handling one.
+/// Hot swap: an EncoderCommand SWAP for this service (`ppctl encoder swap`)
+/// loads and warms the new model folder on a loader thread, with its own
+/// backend, while the current model keeps serving; the encode loop switches
+/// at the next frame boundary and publishes the new encoder id and
+/// fingerprint (EncoderStatus reports LOADING / WARMING / SERVING / FAILED,
+/// load and warm-up times). A swap that fails keeps the current model.
+///
+/// Threads: one per camera (capture), the thread that calls run()
+/// (commands, preprocess, encode, publish, status) and, during a swap, the
+/// loader. stop() may be called from any thread, including a
+/// signal-handling one.
 
 #include <atomic>
 #include <memory>
