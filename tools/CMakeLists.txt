@@ -7,8 +7,37 @@ target_link_libraries(pp_tool_common INTERFACE pp::dds pp::msgs pp::util pp::log
 add_executable(ppctl ppctl/ppctl.cpp)
 target_link_libraries(ppctl PRIVATE pp_tool_common)
 
+# The launcher: deployment schema, starting/stopping services, the DDS
+# monitor of a running deployment, the demo models.
+pp_add_config_proto(pp_deployment_config launch/deployment.proto)
+target_include_directories(pp_deployment_config PUBLIC ${CMAKE_CURRENT_BINARY_DIR}/launch)
+add_library(pp_launcher STATIC launch/launcher.cpp launch/monitor.cpp launch/demo_models.cpp)
+target_include_directories(pp_launcher PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/launch)
+target_link_libraries(pp_launcher PUBLIC pp_deployment_config pp_tool_common pp::models pp::vision pp::config)
+target_compile_definitions(pp_launcher PRIVATE
+  PP_BIN_CAMERA_ENCODER="$<TARGET_FILE:pp_camera_encoder_main>"
+  PP_BIN_POLICY_TRUNK="$<TARGET_FILE:pp_policy_trunk_main>"
+  PP_BIN_FRANKA_BRIDGE="$<TARGET_FILE:pp_franka_bridge_main>")
+
+add_executable(pp_launch launch/pp_launch.cpp)
+target_link_libraries(pp_launch PRIVATE pp_launcher)
+add_dependencies(pp_launch pp_camera_encoder_main pp_policy_trunk_main pp_franka_bridge_main)
+
+# Demo models (random weights in dinov2-small's format, a policy for them),
+# written at build time.
+add_executable(pp_make_demo_models launch/make_demo_models.cpp)
+target_link_libraries(pp_make_demo_models PRIVATE pp_launcher)
+set(PP_DEMO_MODELS_DIR ${CMAKE_BINARY_DIR}/demo_models)
+add_custom_command(OUTPUT ${PP_DEMO_MODELS_DIR}/vqbet-demo/model.safetensors
+  COMMAND pp_make_demo_models ${PP_DEMO_MODELS_DIR}
+  DEPENDS pp_make_demo_models
+  COMMENT "Writing the demo models (random weights) into ${PP_DEMO_MODELS_DIR}")
+add_custom_target(pp_demo_models ALL DEPENDS ${PP_DEMO_MODELS_DIR}/vqbet-demo/model.safetensors)
+
 add_executable(pp_loopback_demo demo/loopback_demo.cpp)
-target_link_libraries(pp_loopback_demo PRIVATE pp_tool_common)
+target_link_libraries(pp_loopback_demo PRIVATE pp_launcher)
+target_compile_definitions(pp_loopback_demo PRIVATE PP_DEMO_MODELS_DIR="${PP_DEMO_MODELS_DIR}")
+add_dependencies(pp_loopback_demo pp_camera_encoder_main pp_policy_trunk_main pp_franka_bridge_main pp_demo_models)
 
 add_executable(pp_dds_bench bench/dds_bench.cpp)
 target_link_libraries(pp_dds_bench PRIVATE pp_tool_common)

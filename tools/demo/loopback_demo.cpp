@@ -1,240 +1,148 @@
-// The loopback demo (the README's first command, until the services land):
-// a publisher process sends every topic of the system at realistic rates and
-// sizes; this process receives them over DDS on loopback, checks each sample
-// and prints rates, sizes, one-way latencies (receive - header.publish_ns,
-// same host clock) and losses.
+// The loopback demo (the README's first command): the whole system on one
+// host. camera-encoder (a synthetic camera scene, a ViT in dinov2-small's
+// format), policy-trunk (a VQ-BeT policy registered for that encoder) and
+// franka-bridge (SimFranka) run as three processes over DDS on loopback;
+// this program launches them, prints a live status line, and at the end a
+// summary: rates per topic, per-stage latency percentiles (capture ->
+// encode -> publish -> policy -> chunk -> executing on the robot), rejected
+// chunks and watchdog events.
 //
-//   pp_loopback_demo [--duration-s 10] [--domain N] [--partition P] [--cyclone FILE]
+//   pp_loopback_demo [--duration-s 20] [--encoder-model HF_DIR] [--policy-checkpoint DIR]
+//                    [--views 1] [--rate-hz 5] [--run-dir DIR] [--domain N] [--partition P]
 //
-// Exit code 0 when every topic arrived, with no malformed sample.
+// --duration-s 0 runs until Ctrl-C. Without --encoder-model the demo models
+// built with the project are used: RANDOM weights in the real shapes (they
+// exercise every part of the system; the robot's motion is meaningless).
+// With a real HF model folder and a real checkpoint, the same launcher runs
+// them. Exit code 0 when features, chunks and executed chunks all flowed
+// and every service stopped cleanly.
 
-#include <time.h>
+#include <unistd.h>
 
 #include <cstdio>
-#include <functional>
-#include <map>
-#include <memory>
-#include <string>
-#include <vector>
+#include <filesystem>
+#include <fstream>
 
 #include "../common/dds_flags.hpp"
 #include "../common/shutdown.hpp"
-#include "pp/dds/waitset.hpp"
+#include "../launch/demo_models.hpp"
+#include "../launch/launcher.hpp"
+#include "../launch/monitor.hpp"
+#include "../launch/run.hpp"
+#include "deployment.pb.h"
+#include "pp/config/config.hpp"
 #include "pp/log/log.hpp"
-#include "pp/msgs/synthetic.hpp"
-#include "pp/msgs/types.hpp"
 #include "pp/util/args.hpp"
 #include "pp/util/process.hpp"
-#include "pp/util/stats.hpp"
-#include "pp/util/time.hpp"
 
 namespace {
 
 pp::tools::Shutdown g_shutdown;
 
-// ---------------------------------------------------------------- publisher
-
-struct Stream {
-  std::string name;
-  int64_t period_ns;
-  std::function<pp::dds::Status(uint64_t seq)> publish;
-  int64_t next_ns = 0;
-  uint64_t seq = 0;
-  uint64_t refused = 0;
-};
-
-template <class T>
-Stream make_stream(pp::dds::Participant& p, const std::string& name, double hz, const std::string& source,
-                   const std::string& key, std::vector<std::shared_ptr<void>>& keep,
-                   const pp::msgs::SyntheticSizes& sizes = {}) {
-  auto writer = std::make_shared<pp::dds::Writer<T>>(p);
-  auto synth = std::make_shared<pp::msgs::Synthetic>(source, key, sizes);
-  keep.push_back(writer);
-  keep.push_back(synth);
-  writer->wait_for_readers(1, 10 * pp::kNsPerS);
-  return Stream{name, static_cast<int64_t>(1e9 / hz),
-                [w = writer.get(), s = synth.get()](uint64_t seq) { return w->write(s->make<T>(seq)); }};
-}
-
-int run_publisher(const pp::dds::ParticipantOptions& opts, double duration_s) {
-  pp::dds::Participant p(opts);
-  std::vector<std::shared_ptr<void>> keep;
-  const std::string src = "demo-publisher";
-  std::vector<Stream> streams;
-  streams.push_back(make_stream<pp_msg_CameraFrame>(p, "frames cam0", 30, src, "cam0", keep));
-  streams.push_back(make_stream<pp_msg_CameraFrame>(p, "frames cam1", 30, src, "cam1", keep));
-  streams.push_back(make_stream<pp_msg_PatchFeatures>(p, "features", 30, src, "cell0", keep));
-  streams.push_back(make_stream<pp_msg_RobotState>(p, "robot_state", 100, src, "cell0", keep));
-  streams.push_back(make_stream<pp_msg_ActionChunk>(p, "chunks", 10, src, "cell0", keep));
-  streams.push_back(make_stream<pp_msg_Goal>(p, "goal", 2, src, "cell0", keep));
-  streams.push_back(make_stream<pp_msg_EmergencyStop>(p, "estop", 2, src, "cell0", keep));
-  streams.push_back(make_stream<pp_msg_EncoderCommand>(p, "encoder_cmd", 2, src, "camera_encoder", keep));
-  streams.push_back(make_stream<pp_msg_EncoderStatus>(p, "encoder_status", 2, src, "camera_encoder", keep));
-  streams.push_back(make_stream<pp_msg_ServiceStatus>(p, "service_status", 2, src, "demo-publisher", keep));
-
-  const int64_t start = pp::mono_ns();
-  const int64_t end = start + static_cast<int64_t>(duration_s * 1e9);
-  // Spread the streams' phases so that not every topic is written at the same
-  // instant (as independent sources would not be).
-  for (size_t i = 0; i < streams.size(); ++i) {
-    streams[i].next_ns = start + streams[i].period_ns * static_cast<int64_t>(i) / static_cast<int64_t>(streams.size());
-  }
-  while (!g_shutdown.requested()) {
-    // The publisher is the rate source: sleep until the next sample is due
-    // (absolute deadlines, so the rates do not drift).
-    int64_t due = end;
-    for (auto& s : streams) due = std::min(due, s.next_ns);
-    if (due >= end) break;
-    timespec ts{static_cast<time_t>(due / pp::kNsPerS), static_cast<long>(due % pp::kNsPerS)};
-    clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr);
-    const int64_t now = pp::mono_ns();
-    for (auto& s : streams) {
-      if (s.next_ns > now) continue;
-      if (s.publish(++s.seq) != pp::dds::Status::kOk) ++s.refused;
-      s.next_ns += s.period_ns;
-    }
-  }
-  int rc = 0;
-  for (const auto& s : streams) {
-    if (s.refused) {
-      spdlog::error("{}: {} of {} writes failed", s.name, s.refused, s.seq);
-      rc = 1;
-    }
-  }
-  return rc;
-}
-
-// --------------------------------------------------------------- subscriber
-
-struct TopicStats {
-  std::string topic;
-  pp::RateMeter window, total;
-  pp::LatencyWindow latency{65536};
-  std::map<std::string, uint64_t> last_seq;  // per key
-  uint64_t lost = 0;
-  int64_t last_ns = 0;  // monotonic time of the last sample
-  std::function<const pp::dds::EndpointCounters&()> counters;
-};
-
-template <class T>
-void subscribe(pp::dds::Participant& p, pp::dds::WaitSet& ws, std::vector<std::shared_ptr<void>>& keep,
-               std::vector<std::unique_ptr<TopicStats>>& all, const char* (*key)(const T&)) {
-  auto reader = std::make_shared<pp::dds::Reader<T>>(p);
-  keep.push_back(reader);
-  auto st = std::make_unique<TopicStats>();
-  st->topic = reader->topic();
-  TopicStats* s = st.get();
-  st->counters = [r = reader.get()]() -> const pp::dds::EndpointCounters& { return r->counters(); };
-  ws.on_data(*reader, [r = reader.get(), s, key] {
-    r->take_each([&](const T& sample, const dds_sample_info_t&) {
-      const int64_t now_wall = pp::wall_ns();
-      const int64_t now = pp::mono_ns();
-      s->latency.record(now_wall - sample.header.publish_ns);
-      const size_t bytes = pp::dds::TopicTraits<T>::size_bytes(sample);
-      s->window.tick(now, bytes);
-      s->total.tick(now, bytes);
-      s->last_ns = now;
-      uint64_t& last = s->last_seq[key(sample)];
-      if (last != 0 && sample.header.seq > last + 1) s->lost += sample.header.seq - last - 1;
-      last = sample.header.seq;
-    });
-  });
-  all.push_back(std::move(st));
-}
-
-int run_subscriber(const pp::dds::ParticipantOptions& opts, double duration_s, const std::vector<std::string>& argv) {
-  pp::dds::Participant p(opts);
-  pp::dds::WaitSet ws(p);
-  pp::dds::GuardCondition guard(p);
-  pp::tools::Shutdown::Attach attach(g_shutdown, guard);
-  ws.on_guard(guard, [&] { guard.reset(); });
-  std::vector<std::shared_ptr<void>> keep;
-  std::vector<std::unique_ptr<TopicStats>> stats;
-  subscribe<pp_msg_CameraFrame>(p, ws, keep, stats, [](const pp_msg_CameraFrame& s) -> const char* { return s.camera_id; });
-  subscribe<pp_msg_PatchFeatures>(p, ws, keep, stats, [](const pp_msg_PatchFeatures& s) -> const char* { return s.cell_id; });
-  subscribe<pp_msg_RobotState>(p, ws, keep, stats, [](const pp_msg_RobotState& s) -> const char* { return s.cell_id; });
-  subscribe<pp_msg_ActionChunk>(p, ws, keep, stats, [](const pp_msg_ActionChunk& s) -> const char* { return s.cell_id; });
-  subscribe<pp_msg_Goal>(p, ws, keep, stats, [](const pp_msg_Goal& s) -> const char* { return s.cell_id; });
-  subscribe<pp_msg_EmergencyStop>(p, ws, keep, stats, [](const pp_msg_EmergencyStop& s) -> const char* { return s.cell_id; });
-  subscribe<pp_msg_EncoderCommand>(p, ws, keep, stats, [](const pp_msg_EncoderCommand& s) -> const char* { return s.target_service_id; });
-  subscribe<pp_msg_EncoderStatus>(p, ws, keep, stats, [](const pp_msg_EncoderStatus& s) -> const char* { return s.service_id; });
-  subscribe<pp_msg_ServiceStatus>(p, ws, keep, stats, [](const pp_msg_ServiceStatus& s) -> const char* { return s.service_id; });
-
-  std::printf("loopback demo: domain %u, partition '%s', %.0f s; publisher is a separate process\n", opts.domain_id,
-              opts.partition.c_str(), duration_s);
-  pp::ChildProcess publisher(argv);
-  const int64_t start = pp::mono_ns();
-  int64_t next_line = start + pp::kNsPerS;
-  int64_t drain_until = -1;
-  while (!g_shutdown.requested()) {
-    const int64_t now = pp::mono_ns();
-    if (drain_until < 0 && !publisher.running()) drain_until = now + 300 * pp::kNsPerMs;
-    if (drain_until >= 0 && now >= drain_until) break;
-    if (now >= next_line) {
-      std::string line;
-      for (auto& s : stats) {
-        auto r = s->window.take(now);
-        char buf[64];
-        std::snprintf(buf, sizeof(buf), " %s %.0fHz", s->topic.c_str() + 3, r.hz);
-        line += buf;
-      }
-      std::printf("t=%2.0fs%s\n", static_cast<double>(now - start) / 1e9, line.c_str());
-      std::fflush(stdout);
-      next_line += pp::kNsPerS;
-    }
-    int64_t wake = next_line;
-    if (drain_until >= 0) wake = std::min(wake, drain_until);
-    ws.dispatch(std::max<int64_t>(0, std::min(wake - now, 50 * pp::kNsPerMs)));
-  }
-  publisher.wait_for(5000);
-
-  std::printf("\n%-20s %8s %9s %10s %10s %10s %10s %7s %9s\n", "topic", "samples", "rate Hz", "KB/sample", "MB/s",
-              "lat p50 us", "lat p99 us", "lost", "malformed");
-  bool ok = publisher.exit_code() == 0;
-  for (auto& s : stats) {
-    auto lat = s->latency.summarize();
-    const uint64_t n = s->total.total();
-    // Rates over first-to-last sample, so discovery time does not count.
-    auto r = s->total.take(s->last_ns);
-    const auto& c = s->counters();
-    const uint64_t malformed = c.invalid.load() + c.too_large.load();
-    std::printf("%-20s %8llu %9.1f %10.1f %10.2f %10.1f %10.1f %7llu %9llu\n", s->topic.c_str(),
-                static_cast<unsigned long long>(n), r.hz, r.hz > 0 ? r.bytes_per_s / r.hz / 1024.0 : 0.0, r.bytes_per_s / 1e6,
-                static_cast<double>(lat.p50_ns) / 1e3, static_cast<double>(lat.p99_ns) / 1e3,
-                static_cast<unsigned long long>(s->lost), static_cast<unsigned long long>(malformed));
-    if (n == 0 || malformed != 0) ok = false;
-  }
-  std::printf("\n%s (publisher exit code %d)\n", ok ? "OK: every topic arrived, no malformed sample" : "FAILED",
-              publisher.exit_code());
-  return ok ? 0 : 1;
+void write(const std::string& path, const std::string& text) {
+  std::ofstream f(path);
+  if (!f) throw pp::Error(path + ": cannot write");
+  f << text;
 }
 
 }  // namespace
 
 int main(int argc, char** argv) {
   try {
-    pp::Args args(argc, argv, {"domain", "partition", "cyclone", "duration-s", "role"}, {"help"});
+    pp::Args args(argc, argv,
+                  {"duration-s", "encoder-model", "policy-checkpoint", "views", "rate-hz", "run-dir", "domain",
+                   "partition", "cyclone"},
+                  {"help", "quiet"});
     if (args.has("help")) {
-      std::printf("usage: pp_loopback_demo [--duration-s S]\n%s", pp::tools::kDdsFlagsHelp);
+      std::printf(
+          "usage: pp_loopback_demo [--duration-s 20] [--encoder-model HF_DIR] [--policy-checkpoint DIR] [--views 1]\n"
+          "                        [--rate-hz 5] [--run-dir DIR] [--quiet]\n%s",
+          pp::tools::kDdsFlagsHelp);
       return 0;
     }
-    pp::log::init(args.get("role", "demo"));
-    pp::ShutdownSignal signals([](int) { g_shutdown.request(); });
-    const double duration = args.get_double("duration-s", 10.0);
-    if (duration <= 0 || duration > 86400) throw pp::ConfigError("flag --duration-s: expected 0 < S <= 86400");
-    auto opts = pp::tools::dds_options(args, "loopback-demo");
-    if (!args.has("partition")) opts.partition = "demo-" + std::to_string(getpid());
-    if (args.get("role") == "publisher") return run_publisher(opts, duration);
-    if (args.has("role")) throw pp::ConfigError("flag --role: expected 'publisher', got '" + args.get("role") + "'");
-    std::vector<std::string> child = {pp::self_executable(),  "--role",      "publisher",
-                                      "--duration-s",         std::to_string(duration),
-                                      "--domain",             std::to_string(opts.domain_id),
-                                      "--partition",          opts.partition};
-    if (!opts.cyclone_config.empty()) {
-      child.push_back("--cyclone");
-      child.push_back(opts.cyclone_config);
+    pp::log::init("pp_loopback_demo", "warn");
+    const double duration = args.get_double("duration-s", 20.0);
+    const int views = static_cast<int>(args.get_int("views", 1));
+    if (views < 1 || views > 4) throw pp::ConfigError("--views: expected 1..4, got " + std::to_string(views));
+    const double rate = args.get_double("rate-hz", 5.0);
+    const std::string run_dir = args.get("run-dir", "/tmp/pp-demo-" + std::to_string(getpid()));
+    std::filesystem::create_directories(run_dir);
+
+    // Models: the ones built with the project, or the given ones; a policy
+    // matching a given encoder is generated when none is given.
+    std::string encoder = args.get("encoder-model", "");
+    std::string policy = args.get("policy-checkpoint", "");
+    bool random = false;
+    if (encoder.empty()) {
+      encoder = std::string(PP_DEMO_MODELS_DIR) + "/dinov2-small-demo";
+      if (!std::filesystem::exists(encoder + "/model.safetensors")) {
+        std::printf("writing the demo encoder into %s (random weights) ...\n", run_dir.c_str());
+        encoder = pp::launch::write_demo_encoder(run_dir);
+      }
+      random = true;
     }
-    return run_subscriber(opts, duration, child);
+    encoder = std::filesystem::absolute(encoder).string();
+    if (policy.empty()) {
+      const std::string built = std::string(PP_DEMO_MODELS_DIR) + "/vqbet-demo";
+      policy = views == 1 && std::filesystem::exists(built + "/model.safetensors") &&
+                       encoder == std::filesystem::absolute(std::string(PP_DEMO_MODELS_DIR) + "/dinov2-small-demo").string()
+                   ? built
+                   : pp::launch::write_demo_policy(run_dir, encoder, views, 320, 240);
+      random = true;
+    }
+    policy = std::filesystem::absolute(policy).string();
+    const std::string encoder_id = std::filesystem::path(encoder).filename().string();
+
+    std::string cams;
+    for (int v = 0; v < views; ++v) {
+      cams += "cameras { id: \"cam" + std::to_string(v) + "\" width: 320 height: 240 fps: 30 seed: " +
+              std::to_string(v + 1) + " }\n";
+    }
+    write(run_dir + "/camera_encoder.pbtxt",
+          "identity { service_id: \"camera_encoder\" cell_id: \"cell0\" }\nlog { level: \"warn\" }\n" + cams +
+              "encoder { model_dir: \"" + encoder + "\" threads: 1 }\nrate_hz: " + std::to_string(rate) +
+              "\nstatus_period_s: 0.5\n");
+    write(run_dir + "/policy_trunk.pbtxt",
+          "identity { service_id: \"policy_trunk\" cell_id: \"cell0\" }\nlog { level: \"warn\" }\n"
+          "policies { encoder_id: \"" + encoder_id + "\" checkpoint_dir: \"" + policy +
+              "\" }\nthreads: 1\nargmax: true\nmax_feature_age_ms: 2000\nmax_state_age_ms: 2000\nstatus_period_s: 0.5\n");
+    write(run_dir + "/franka_bridge.pbtxt",
+          "identity { service_id: \"franka_bridge\" cell_id: \"cell0\" }\nlog { level: \"warn\" }\nbackend: SIM\n"
+          "mode: RECEDING_HORIZON\nreceding_steps: 3\nmax_chunk_age_ms: 2000\nchunk_deadline_ms: 2000\n"
+          "chunk_lease_ms: 3000\nstatus_period_s: 0.5\nstate_rate_hz: 100\n");
+    const pp::dds::ParticipantOptions dds = pp::tools::dds_options(args, "pp_loopback_demo");
+    const std::string partition = args.has("partition") ? dds.partition : "demo-" + std::to_string(getpid());
+    std::string dep_text = "name: \"loopback-demo\"\ndomain_id: " + std::to_string(dds.domain_id) + "\npartition: \"" +
+                           partition + "\"\n";
+    if (!dds.cyclone_config.empty()) dep_text += "cyclone_config: \"" + dds.cyclone_config + "\"\n";
+    dep_text +=
+        "services { name: \"franka_bridge\" kind: FRANKA_BRIDGE config: \"franka_bridge.pbtxt\" }\n"
+        "services { name: \"policy_trunk\" kind: POLICY_TRUNK config: \"policy_trunk.pbtxt\" }\n"
+        "services { name: \"camera_encoder\" kind: CAMERA_ENCODER config: \"camera_encoder.pbtxt\" }\n";
+    write(run_dir + "/loopback.deploy.pbtxt", dep_text);
+    pp::config::Deployment dep;
+    pp::config::load(run_dir + "/loopback.deploy.pbtxt", {}, dep);
+
+    pp::ShutdownSignal signals([](int) { g_shutdown.request(); });
+    pp::launch::Launcher launcher(dep, run_dir + "/loopback.deploy.pbtxt", "localhost", run_dir,
+                                  pp::launch::built_binaries());
+    pp::dds::Participant participant(launcher.dds_options("pp_loopback_demo"));
+    pp::launch::Monitor monitor(participant);
+    std::printf("loopback demo: camera-encoder (%d synthetic view%s, %s) -> policy-trunk (%s) -> franka-bridge "
+                "(SimFranka)\n%s  configs and logs: %s\n",
+                views, views == 1 ? "" : "s", encoder_id.c_str(),
+                std::filesystem::path(policy).filename().string().c_str(),
+                random ? "  models: RANDOM WEIGHTS (demo models: the motion is meaningless)\n" : "", run_dir.c_str());
+    std::fflush(stdout);
+    launcher.start();
+    const auto r = pp::launch::watch(launcher, monitor, duration, g_shutdown, !args.has("quiet"));
+    const bool flowed = monitor.features() > 0 && monitor.chunks() > 0 && monitor.executed_chunks() > 0;
+    if (!flowed) {
+      std::fprintf(stderr, "the pipeline did not flow end to end (features %llu, chunks %llu, executed %llu); logs in %s\n",
+                   static_cast<unsigned long long>(monitor.features()), static_cast<unsigned long long>(monitor.chunks()),
+                   static_cast<unsigned long long>(monitor.executed_chunks()), run_dir.c_str());
+    }
+    return flowed && !r.crashed && r.clean_exit ? 0 : 1;
   } catch (const pp::Error& e) {
     std::fprintf(stderr, "pp_loopback_demo: %s\n", e.what());
     return 2;

@@ -431,7 +431,14 @@ PolicyService::PolicyService(const config::PolicyTrunkConfig& cfg) : impl_(std::
                                                                           service::qos(cfg.dds(), "features"), eo);
   m.state_reader = std::make_unique<dds::Reader<pp_msg_RobotState>>(*m.participant, service::qos(cfg.dds(), "state"), eo);
   m.goal_reader = std::make_unique<dds::Reader<pp_msg_Goal>>(*m.participant, service::qos(cfg.dds(), "commands"), eo);
-  m.chunk_writer = std::make_unique<dds::Writer<pp_msg_ActionChunk>>(*m.participant, service::qos(cfg.dds(), "chunks"), eo);
+  dds::QosSpec cq = service::qos(cfg.dds(), "chunks");
+  bool chunk_override = false;
+  for (const auto& o : cfg.dds().qos()) chunk_override = chunk_override || o.profile() == "chunks";
+  if (!chunk_override) {
+    cq.deadline_ns = static_cast<int64_t>(cfg.chunk_deadline_ms() * 1e6);
+    cq.lease_ns = static_cast<int64_t>(cfg.chunk_lease_ms() * 1e6);
+  }
+  m.chunk_writer = std::make_unique<dds::Writer<pp_msg_ActionChunk>>(*m.participant, cq, eo);
   m.status_writer = std::make_unique<dds::Writer<pp_msg_ServiceStatus>>(*m.participant);
   m.stop_guard = std::make_unique<dds::GuardCondition>(*m.participant);
 }

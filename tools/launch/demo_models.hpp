@@ -1,0 +1,23 @@
+#pragma once
+/// @file
+/// Demo models for the loopback deployment: an encoder folder in
+/// dinov2-small's exact format and a policy checkpoint that matches any
+/// encoder folder, both with RANDOM weights (config.json says
+/// "pp_random_weights": true; the services log it). They exercise the whole
+/// system; they do not control a robot meaningfully.
+
+#include <string>
+
+namespace pp::launch {
+
+/// Writes `<dir>/dinov2-small-demo` (HF Dinov2Model folder, random weights).
+std::string write_demo_encoder(const std::string& dir, unsigned seed = 1);
+
+/// Writes a VQ-BeT checkpoint for features of the encoder in `encoder_dir`
+/// (its token width and patch grid for `views` cameras of `cam_w` x `cam_h`
+/// after its preprocessing), end-effector delta actions scaled to a few
+/// millimetres per step, and returns its folder (`<dir>/vqbet-demo`).
+std::string write_demo_policy(const std::string& dir, const std::string& encoder_dir, int views, int cam_w, int cam_h,
+                              unsigned seed = 2);
+
+}  // namespace pp::launch
