@@ -12,8 +12,8 @@ target_link_libraries(pp_test_peer PRIVATE pp_tool_common)
 
 add_executable(pp_tests support.cpp alloc_counter.cpp test_dds.cpp test_config.cpp test_tools.cpp test_engine.cpp test_vision.cpp test_camera_encoder.cpp
   test_policy.cpp test_policy_trunk.cpp
-  test_franka_bridge.cpp)
-target_link_libraries(pp_tests PRIVATE pp::dds pp::msgs pp::config pp::log pp::util pp::engine pp::models pp::vision pp::camera_encoder pp::policy_trunk pp::franka_bridge
+  test_franka_bridge.cpp test_pipeline.cpp)
+target_link_libraries(pp_tests PRIVATE pp::dds pp::msgs pp::config pp::log pp::util pp::engine pp::models pp::vision pp::camera_encoder pp::policy_trunk pp::franka_bridge pp_launcher
   pp::camera_encoder_config pp::policy_trunk_config pp::franka_bridge_config
   GTest::gtest GTest::gtest_main pp::warnings)
 target_compile_definitions(pp_tests PRIVATE
@@ -43,11 +43,13 @@ set_tests_properties(${pp_test_names} PROPERTIES TIMEOUT 120)
 # The zero-loss stream and the timing-sensitive event tests run alone, so a
 # parallel ctest does not starve them of the two cores.
 set_tests_properties(FeaturesStream.TwoMegabytesAt30HzZeroLoss Events.DeadlineMissedFiresWhenWriterStops
-  Events.LivelinessLostWhenWriterProcessIsKilled Demo.LoopbackDemoRunsAndEveryTopicArrives
+  Events.LivelinessLostWhenWriterProcessIsKilled
   CameraEncoder.PublishesFeaturesFromSyntheticCamerasAndStopsOnSigterm CameraEncoder.VideoFileImageFolderAndDdsCameras
   CameraEncoder.HotSwapsTheEncoderAtAFrameBoundary
   PolicyTrunk.PublishesChunksFromFeaturesAndRefusesMismatchedEncodersAndShapes
   FrankaBridge.DrivesSimFrankaFromPublishedChunksAndHoldsWhenTheyStop FrankaBridge.RealTimeRequiredAndDeniedFailsLoudly
+  Demo.LoopbackDemoRunsThePipelineEndToEnd Pipeline.KilledEncoderMakesTheBridgeHoldAndARestartResumes
+  Pipeline.HotSwapToAnUnregisteredEncoderHoldsAndSwappingBackResumes
   PROPERTIES RUN_SERIAL TRUE)
 
 # The converters of official checkpoints (Python + torch), against an

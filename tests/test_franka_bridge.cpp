@@ -589,7 +589,8 @@ TEST(FrankaBridge, RealTimeRequiredAndDeniedFailsLoudly) {
   EXPECT_NE(log.find("realtime: SCHED_FIFO priority 80 denied"), std::string::npos) << log;
   // Not required: the bridge starts, and says it is degraded.
   const std::string soft = bridge_config(dir, opts, "realtime { sched_fifo: true priority: 80 required: false }\n");
-  pp::ChildProcess svc({"/bin/sh", "-c", prefix + PP_TEST_FRANKA_BRIDGE + " --config " + soft}, dir + "/soft.txt");
+  // exec: the signal below must reach the bridge, not a shell.
+  pp::ChildProcess svc({"/bin/sh", "-c", "exec " + prefix + PP_TEST_FRANKA_BRIDGE + " --config " + soft}, dir + "/soft.txt");
   pp::dds::Participant part(opts);
   pp::dds::Reader<pp_msg_RobotState> state(part);
   pp::dds::WaitSet ws(part);
@@ -598,10 +599,35 @@ TEST(FrankaBridge, RealTimeRequiredAndDeniedFailsLoudly) {
   EXPECT_TRUE(pp::test::dispatch_until(ws, [&] { return got; }, 20 * pp::kNsPerS));
   svc.signal(SIGTERM);
   ASSERT_TRUE(svc.wait_for(10000));
+  EXPECT_EQ(svc.exit_code(), 0);
   std::ifstream in(dir + "/soft.txt");
   std::stringstream ss;
   ss << in.rdbuf();
   EXPECT_NE(ss.str().find("REAL-TIME DEGRADED"), std::string::npos) << ss.str();
 }
 
+}  // namespace
+
+namespace {
+// An emergency stop engaged and released between two cycles still stops the
+// robot; plans queued while it is engaged are dropped.
+TEST(Watchdog, EmergencyStopPulseBetweenCyclesStillStops) {
+  SimFranka sim(stepped());
+  ControllerConfig cc;
+  Controller c(cc, sim.read());
+  const Joints q0 = sim.read().q;
+  Plan p = constant_plan(q0, kT0, 100 * kMs, 40, kT0, 1);
+  for (int k = 0; k < 40; ++k) p.q[static_cast<size_t>(k)][0] = q0[0] + 0.02 * k;
+  c.submit(p);
+  cycles(c, sim, 300);
+  ASSERT_EQ(c.mode(), BridgeMode::kTrajectory);
+  c.set_estop(true);
+  c.set_estop(false);
+  cycles(c, sim, 1);
+  EXPECT_NE(c.mode(), BridgeMode::kTrajectory);
+  EXPECT_EQ(c.counters().estops.load(), 1u);
+  cycles(c, sim, 800);
+  EXPECT_EQ(c.mode(), BridgeMode::kHold);
+  EXPECT_EQ(sim.violations(), 0u);
+}
 }  // namespace

@@ -102,16 +102,6 @@ TEST(PpctlErrors, ListFlagsMismatchedTypes) {
   EXPECT_NE(out.find("expected type pp::msg::PatchFeatures, got pp::msg::RobotState"), std::string::npos) << out;
 }
 
-TEST(Demo, LoopbackDemoRunsAndEveryTopicArrives) {
-  auto opts = pp::test::isolated();
-  std::string out;
-  std::vector<std::string> argv = {PP_TEST_DEMO, "--duration-s", "3"};
-  for (auto& a : pp::test::dds_args(opts)) argv.push_back(a);
-  ASSERT_EQ(pp::test::run_command(join(argv), &out), 0) << out;
-  EXPECT_NE(out.find("OK: every topic arrived"), std::string::npos) << out;
-  EXPECT_NE(out.find("pp/patch_features"), std::string::npos) << out;
-}
-
 TEST(Util, ArgsParsesAndRejects) {
   const char* argv[] = {"prog", "--domain", "5", "--count=3", "--verbose", "pos", "--set", "a=1", "--set", "b=2"};
   pp::Args a(10, argv, {"domain", "count", "set"}, {"verbose"});

@@ -39,12 +39,6 @@ namespace {
 
 pp::tools::Shutdown g_shutdown;
 
-void write(const std::string& path, const std::string& text) {
-  std::ofstream f(path);
-  if (!f) throw pp::Error(path + ": cannot write");
-  f << text;
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -93,38 +87,21 @@ int main(int argc, char** argv) {
     policy = std::filesystem::absolute(policy).string();
     const std::string encoder_id = std::filesystem::path(encoder).filename().string();
 
-    std::string cams;
-    for (int v = 0; v < views; ++v) {
-      cams += "cameras { id: \"cam" + std::to_string(v) + "\" width: 320 height: 240 fps: 30 seed: " +
-              std::to_string(v + 1) + " }\n";
-    }
-    write(run_dir + "/camera_encoder.pbtxt",
-          "identity { service_id: \"camera_encoder\" cell_id: \"cell0\" }\nlog { level: \"warn\" }\n" + cams +
-              "encoder { model_dir: \"" + encoder + "\" threads: 1 }\nrate_hz: " + std::to_string(rate) +
-              "\nstatus_period_s: 0.5\n");
-    write(run_dir + "/policy_trunk.pbtxt",
-          "identity { service_id: \"policy_trunk\" cell_id: \"cell0\" }\nlog { level: \"warn\" }\n"
-          "policies { encoder_id: \"" + encoder_id + "\" checkpoint_dir: \"" + policy +
-              "\" }\nthreads: 1\nargmax: true\nmax_feature_age_ms: 2000\nmax_state_age_ms: 2000\nstatus_period_s: 0.5\n");
-    write(run_dir + "/franka_bridge.pbtxt",
-          "identity { service_id: \"franka_bridge\" cell_id: \"cell0\" }\nlog { level: \"warn\" }\nbackend: SIM\n"
-          "mode: RECEDING_HORIZON\nreceding_steps: 3\nmax_chunk_age_ms: 2000\nchunk_deadline_ms: 2000\n"
-          "chunk_lease_ms: 3000\nstatus_period_s: 0.5\nstate_rate_hz: 100\n");
     const pp::dds::ParticipantOptions dds = pp::tools::dds_options(args, "pp_loopback_demo");
-    const std::string partition = args.has("partition") ? dds.partition : "demo-" + std::to_string(getpid());
-    std::string dep_text = "name: \"loopback-demo\"\ndomain_id: " + std::to_string(dds.domain_id) + "\npartition: \"" +
-                           partition + "\"\n";
-    if (!dds.cyclone_config.empty()) dep_text += "cyclone_config: \"" + dds.cyclone_config + "\"\n";
-    dep_text +=
-        "services { name: \"franka_bridge\" kind: FRANKA_BRIDGE config: \"franka_bridge.pbtxt\" }\n"
-        "services { name: \"policy_trunk\" kind: POLICY_TRUNK config: \"policy_trunk.pbtxt\" }\n"
-        "services { name: \"camera_encoder\" kind: CAMERA_ENCODER config: \"camera_encoder.pbtxt\" }\n";
-    write(run_dir + "/loopback.deploy.pbtxt", dep_text);
+    pp::launch::LoopbackOptions lo;
+    lo.encoder_dir = encoder;
+    lo.policy_dir = policy;
+    lo.views = views;
+    lo.rate_hz = rate;
+    lo.domain_id = dds.domain_id;
+    lo.partition = args.has("partition") ? dds.partition : "demo-" + std::to_string(getpid());
+    lo.cyclone_config = dds.cyclone_config;
+    const std::string deployment = pp::launch::write_loopback_deployment(run_dir, lo);
     pp::config::Deployment dep;
-    pp::config::load(run_dir + "/loopback.deploy.pbtxt", {}, dep);
+    pp::config::load(deployment, {}, dep);
 
     pp::ShutdownSignal signals([](int) { g_shutdown.request(); });
-    pp::launch::Launcher launcher(dep, run_dir + "/loopback.deploy.pbtxt", "localhost", run_dir,
+    pp::launch::Launcher launcher(dep, deployment, "localhost", run_dir,
                                   pp::launch::built_binaries());
     pp::dds::Participant participant(launcher.dds_options("pp_loopback_demo"));
     pp::launch::Monitor monitor(participant);

@@ -1,9 +1,12 @@
 #include "demo_models.hpp"
 
+#include <algorithm>
 #include <filesystem>
+#include <fstream>
 
 #include "pp/models/dinov2.hpp"
 #include "pp/models/policy.hpp"
+#include "pp/util/error.hpp"
 #include "pp/vision/preprocess.hpp"
 
 namespace pp::launch {
@@ -52,6 +55,49 @@ std::string write_demo_policy(const std::string& dir, const std::string& encoder
   const std::string out = dir + "/vqbet-demo";
   models::write_random_policy(out, c, seed);
   return out;
+}
+
+namespace {
+void write(const std::string& path, const std::string& text) {
+  std::ofstream f(path);
+  if (!f) throw Error(path + ": cannot write");
+  f << text;
+}
+}  // namespace
+
+std::string write_loopback_deployment(const std::string& run_dir, const LoopbackOptions& o) {
+  std::filesystem::create_directories(run_dir);
+  const std::string encoder_id = std::filesystem::path(o.encoder_dir).filename().string();
+  std::string cams;
+  for (int v = 0; v < o.views; ++v) {
+    cams += "cameras { id: \"cam" + std::to_string(v) + "\" width: 320 height: 240 fps: 30 seed: " +
+            std::to_string(v + 1) + " }\n";
+  }
+  write(run_dir + "/camera_encoder.pbtxt",
+        "identity { service_id: \"camera_encoder\" cell_id: \"cell0\" }\nlog { level: \"warn\" }\n" + cams +
+            "encoder { model_dir: \"" + o.encoder_dir + "\" threads: 1 }\nrate_hz: " + std::to_string(o.rate_hz) +
+            "\nstatus_period_s: 0.5\n");
+  write(run_dir + "/policy_trunk.pbtxt",
+        "identity { service_id: \"policy_trunk\" cell_id: \"cell0\" }\nlog { level: \"warn\" }\n"
+        "policies { encoder_id: \"" + encoder_id + "\" checkpoint_dir: \"" + o.policy_dir +
+            "\" }\nthreads: 1\nargmax: true\nmax_feature_age_ms: 2000\nmax_state_age_ms: 2000\nstatus_period_s: 0.5\n"
+            "chunk_deadline_ms: " + std::to_string(std::min(500.0, o.chunk_deadline_ms)) +
+            "\nchunk_lease_ms: " + std::to_string(std::min(1000.0, o.chunk_lease_ms)) + "\n");
+  write(run_dir + "/franka_bridge.pbtxt",
+        "identity { service_id: \"franka_bridge\" cell_id: \"cell0\" }\nlog { level: \"warn\" }\nbackend: SIM\n"
+        "mode: RECEDING_HORIZON\nreceding_steps: 3\nmax_chunk_age_ms: " + std::to_string(o.max_chunk_age_ms) +
+            "\nchunk_deadline_ms: " + std::to_string(o.chunk_deadline_ms) + "\nchunk_lease_ms: " +
+            std::to_string(o.chunk_lease_ms) + "\nstatus_period_s: 0.5\nstate_rate_hz: 100\n");
+  std::string dep = "name: \"loopback\"\ndomain_id: " + std::to_string(o.domain_id) + "\npartition: \"" +
+                    o.partition + "\"\n";
+  if (!o.cyclone_config.empty()) dep += "cyclone_config: \"" + o.cyclone_config + "\"\n";
+  dep +=
+      "services { name: \"franka_bridge\" kind: FRANKA_BRIDGE config: \"franka_bridge.pbtxt\" }\n"
+      "services { name: \"policy_trunk\" kind: POLICY_TRUNK config: \"policy_trunk.pbtxt\" }\n"
+      "services { name: \"camera_encoder\" kind: CAMERA_ENCODER config: \"camera_encoder.pbtxt\" }\n";
+  const std::string path = run_dir + "/loopback.deploy.pbtxt";
+  write(path, dep);
+  return path;
 }
 
 }  // namespace pp::launch

@@ -6,6 +6,7 @@
 /// "pp_random_weights": true; the services log it). They exercise the whole
 /// system; they do not control a robot meaningfully.
 
+#include <cstdint>
 #include <string>
 
 namespace pp::launch {
@@ -19,5 +20,18 @@ std::string write_demo_encoder(const std::string& dir, unsigned seed = 1);
 /// millimetres per step, and returns its folder (`<dir>/vqbet-demo`).
 std::string write_demo_policy(const std::string& dir, const std::string& encoder_dir, int views, int cam_w, int cam_h,
                               unsigned seed = 2);
+
+struct LoopbackOptions {
+  std::string encoder_dir, policy_dir;  ///< absolute paths
+  int views = 1;
+  double rate_hz = 5.0;
+  uint32_t domain_id = 0;
+  std::string partition, cyclone_config;
+  double chunk_deadline_ms = 2000, chunk_lease_ms = 3000, max_chunk_age_ms = 2000;
+};
+/// Writes the three service configs and `loopback.deploy.pbtxt` (all three
+/// services on localhost, SimFranka, synthetic 320x240 cameras) into
+/// `run_dir`; returns the deployment file.
+std::string write_loopback_deployment(const std::string& run_dir, const LoopbackOptions& options);
 
 }  // namespace pp::launch

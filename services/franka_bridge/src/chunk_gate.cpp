@@ -27,11 +27,14 @@ const char* to_string(Rejection r) noexcept {
 void ChunkGate::reset() noexcept {
   source_.clear();
   last_seq_ = 0;
+  last_capture_ns_ = 0;
+  last_accept_ns_ = 0;
   epoch_ = 0;
 }
 
 namespace {
-constexpr double kWorkspaceTolerance = 0.01;  // m, joint-space targets
+constexpr double kWorkspaceTolerance = 0.01;          // m, on the final joint targets
+constexpr int64_t kProducerQuietNs = 1'000'000'000;   // before another producer is accepted
 
 // R(rotvec) * R(pose), positions untouched.
 Pose rotate(const Pose& p, const Vec3& rv) {
@@ -56,15 +59,24 @@ Rejection ChunkGate::admit(const pp_msg_ActionChunk& c, const Snapshot& now, int
     return reject(Rejection::kPolicy, "policy '" + std::string(c.policy_id) + "', expected '" +
                                           cfg_.expected_policy_id + "'");
   }
-  // Ordering per producer: a restarted producer counts from 1 again.
-  const bool restart = src != source_ || c.header.seq == 1;
-  if (!restart) {
-    if (c.header.seq <= last_seq_) {
+  // Ordering per producer. One producer at a time: another one is accepted
+  // once the current one has been quiet for kProducerQuietNs (or after
+  // reset(): liveliness lost). A producer that restarted counts from 1
+  // again, or at least sends newer captures than before.
+  bool restart = source_.empty();
+  if (!restart && src != source_) {
+    if (now_ns - last_accept_ns_ < kProducerQuietNs) {
+      return reject(Rejection::kOrder, "chunk from producer '" + src + "' while '" + source_ + "' is active");
+    }
+    restart = true;
+  } else if (!restart && c.header.seq <= last_seq_) {
+    if (c.header.seq != 1 && c.source_capture_ns <= last_capture_ns_) {
       return reject(Rejection::kOrder, "chunk " + std::to_string(c.header.seq) + " after " + std::to_string(last_seq_));
     }
-    if (c.epoch < epoch_) {
-      return reject(Rejection::kEpoch, "epoch " + std::to_string(c.epoch) + " < current " + std::to_string(epoch_));
-    }
+    restart = true;
+  }
+  if (!restart && c.epoch < epoch_) {
+    return reject(Rejection::kEpoch, "epoch " + std::to_string(c.epoch) + " < current " + std::to_string(epoch_));
   }
   // Shape: the action layout of the space.
   const bool ee = c.action_space == pp_msg_ACTION_SPACE_EE_DELTA_POSE || c.action_space == pp_msg_ACTION_SPACE_EE_ABSOLUTE_POSE;
@@ -88,14 +100,18 @@ Rejection ChunkGate::admit(const pp_msg_ActionChunk& c, const Snapshot& now, int
   for (uint32_t i = 0; i < c.payload._length; ++i) {
     if (!std::isfinite(a[i])) return reject(Rejection::kNonFinite, "payload[" + std::to_string(i) + "] is not finite");
   }
-  // Time: fresh, not from the future, something left to execute.
-  if (now_ns - c.source_capture_ns > cfg_.max_age_ns) {
-    return reject(Rejection::kStale, "source capture " + std::to_string((now_ns - c.source_capture_ns) / 1'000'000) +
-                                         " ms old, max " + std::to_string(cfg_.max_age_ns / 1'000'000) + " ms");
-  }
-  if (c.t0_ns - now_ns > cfg_.max_future_ns || c.source_capture_ns - now_ns > cfg_.max_future_ns) {
-    return reject(Rejection::kFuture, "t0 " + std::to_string((c.t0_ns - now_ns) / 1'000'000) +
+  // Time: fresh, not from the future, something left to execute. (Bounds
+  // are applied to now, never by subtracting untrusted stamps.)
+  if (c.source_capture_ns > now_ns + cfg_.max_future_ns || c.t0_ns > now_ns + cfg_.max_future_ns) {
+    return reject(Rejection::kFuture, std::string(c.source_capture_ns > now_ns + cfg_.max_future_ns ? "source capture"
+                                                                                                    : "t0") +
+                                          " more than " + std::to_string(cfg_.max_future_ns / 1'000'000) +
                                           " ms in the future (clocks not synchronised?)");
+  }
+  if (c.source_capture_ns < now_ns - cfg_.max_age_ns) {
+    const int64_t age = now_ns - std::max(c.source_capture_ns, now_ns - int64_t{1'000'000'000'000'000});
+    return reject(Rejection::kStale, "source capture " + std::to_string(age / 1'000'000) + " ms old, max " +
+                                         std::to_string(cfg_.max_age_ns / 1'000'000) + " ms");
   }
   const int64_t t_last = c.t0_ns + static_cast<int64_t>(c.horizon - 1) * c.dt_ns;
   if (t_last < now_ns + cfg_.margin_ns) {
@@ -173,12 +189,13 @@ Rejection ChunkGate::admit(const pp_msg_ActionChunk& c, const Snapshot& now, int
         pose = target;
       }
     }
-    // Every target, whatever the action space, keeps the TCP in the workspace.
-    if (!ee) {
+    // Every target, whatever the action space, keeps the TCP in the
+    // workspace (checked on the final, clamped joint target).
+    {
       const Vec3 p = position(forward_kinematics(q));
       for (size_t i = 0; i < 3; ++i) {
         if (p[i] < W.min[i] - kWorkspaceTolerance || p[i] > W.max[i] + kWorkspaceTolerance) {
-          return reject(Rejection::kRange, "step " + std::to_string(k) + ": the joint target puts the TCP at (" +
+          return reject(Rejection::kRange, "step " + std::to_string(k) + ": the target puts the TCP at (" +
                                                std::to_string(p[0]) + ", " + std::to_string(p[1]) + ", " +
                                                std::to_string(p[2]) + ") m, outside the workspace");
         }
@@ -188,6 +205,8 @@ Rejection ChunkGate::admit(const pp_msg_ActionChunk& c, const Snapshot& now, int
   }
   source_ = src;
   last_seq_ = c.header.seq;
+  last_capture_ns_ = c.source_capture_ns;
+  last_accept_ns_ = now_ns;
   epoch_ = c.epoch;
   ++counts_[0];
   why.clear();

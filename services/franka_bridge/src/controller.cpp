@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 
 #include "pp/franka_bridge/kinematics.hpp"
 
@@ -29,7 +30,11 @@ Controller::Controller(const ControllerConfig& config, const RobotSample& initia
   prev_ee_ = position(forward_kinematics(q_));
   mode_ = BridgeMode::kHold;
   snap_.q = snap_.q_cmd = initial.q;
+  snap_.gripper_width_m = snap_.gripper_cmd_m = initial.gripper_width_m;
   snap_.mode = mode_;
+  std::array<uint64_t, kSnapWords> words{};
+  std::memcpy(words.data(), &snap_, sizeof(Snapshot));
+  for (size_t i = 0; i < kSnapWords; ++i) snap_words_[i].store(words[i], std::memory_order_relaxed);
 }
 
 // ---------------------------------------------------------------- non-RT side
@@ -49,17 +54,27 @@ void Controller::request_hold(uint32_t reasons) noexcept {
   hold_request_.fetch_or(reasons, std::memory_order_release);
 }
 
-void Controller::set_estop(bool engaged) noexcept { estop_.store(engaged, std::memory_order_release); }
+void Controller::set_estop(bool engaged) noexcept {
+  // Engagements are counted, so one that is released before the next cycle
+  // still stops the robot.
+  if (engaged) estop_events_.fetch_add(1, std::memory_order_acq_rel);
+  estop_.store(engaged, std::memory_order_release);
+}
 
 Snapshot Controller::snapshot() const noexcept {
-  Snapshot s;
+  // Seqlock: the words are atomics (relaxed), so a torn read is detected by
+  // the sequence check and never a data race.
+  std::array<uint64_t, kSnapWords> words;
   for (;;) {
     const uint64_t a = snap_seq_.load(std::memory_order_acquire);
     if (a & 1u) continue;
-    s = snap_;
+    for (size_t i = 0; i < kSnapWords; ++i) words[i] = snap_words_[i].load(std::memory_order_relaxed);
     std::atomic_thread_fence(std::memory_order_acquire);
-    if (snap_seq_.load(std::memory_order_relaxed) == a) return s;
+    if (snap_seq_.load(std::memory_order_relaxed) == a) break;
   }
+  Snapshot s;
+  std::memcpy(&s, words.data(), sizeof(Snapshot));
+  return s;
 }
 
 // ------------------------------------------------------------------ RT side
@@ -75,10 +90,11 @@ void Controller::take_plans(int64_t now_ns) noexcept {
       n_plans_ = 0;
       active_ = -1;
     }
-    if (n_plans_ == kMaxPlans) {
-      std::copy(plans_.begin() + 1, plans_.end(), plans_.begin());
+    if (n_plans_ == kMaxPlans) {  // full: drop the oldest plan that is not executing
+      const int victim = active_ == 0 ? 1 : 0;
+      std::copy(plans_.begin() + victim + 1, plans_.end(), plans_.begin() + victim);
       --n_plans_;
-      if (active_ >= 0) --active_;
+      if (active_ > victim) --active_;
     }
     plans_[static_cast<size_t>(n_plans_++)] = p;
   }
@@ -112,7 +128,7 @@ bool Controller::plan_point(const Plan& p, int64_t t, Joints& q, double& g) cons
   return true;
 }
 
-Controller::Target Controller::target_at(int64_t t) noexcept {
+Controller::Target Controller::target_at(int64_t t, bool advance) noexcept {
   Target tg;
   if (n_plans_ == 0) return tg;
   auto first_kept = [&](const Plan& p, int64_t& tk, int& k0) {
@@ -125,8 +141,8 @@ Controller::Target Controller::target_at(int64_t t) noexcept {
     const int newest = n_plans_ - 1;
     // Switch to the newest plan once the active one has run its k steps (or
     // ran out); the new plan is spliced in from where the command is now.
-    bool switch_now = active_ < 0;
-    if (!switch_now && newest != active_) {
+    bool switch_now = advance && active_ < 0;
+    if (advance && !switch_now && newest != active_) {
       const Plan& a = plans_[static_cast<size_t>(active_)];
       switch_now = t >= a.t0_ns + static_cast<int64_t>(cfg_.receding_steps) * a.dt_ns ||
                    t > a.t0_ns + (a.steps - 1) * a.dt_ns;
@@ -190,7 +206,7 @@ Controller::Target Controller::target_at(int64_t t) noexcept {
   int64_t tk;
   int k0;
   if (first_kept(p, tk, k0) && t < tk) {
-    if (splice_t_ < p.received_ns) {
+    if (advance && splice_t_ < p.received_ns) {
       splice_t_ = t;
       splice_q_ = q_;
       splice_g_ = gripper_;
@@ -299,14 +315,12 @@ Controller::Check Controller::command_safe(const JointCommand& c) const noexcept
 
 bool Controller::reference(int64_t t, Joints& q) noexcept {
   take_plans(t);
-  const Target tg = target_at(t);
+  const Target tg = target_at(t, true);
   q = tg.q;
   return tg.valid;
 }
 
 void Controller::publish(const RobotSample& s, int64_t now_ns) noexcept {
-  snap_seq_.fetch_add(1, std::memory_order_acq_rel);  // odd: writing
-  std::atomic_thread_fence(std::memory_order_release);
   snap_.t_ns = now_ns;
   snap_.q = s.q;
   snap_.dq = s.dq;
@@ -321,6 +335,11 @@ void Controller::publish(const RobotSample& s, int64_t now_ns) noexcept {
   const Plan* p = running ? &plans_[static_cast<size_t>(active_ >= 0 ? active_ : n_plans_ - 1)] : nullptr;
   snap_.active_seq = p != nullptr ? p->seq : 0;
   snap_.active_epoch = p != nullptr ? p->epoch : 0;
+  std::array<uint64_t, kSnapWords> words{};
+  std::memcpy(words.data(), &snap_, sizeof(Snapshot));
+  snap_seq_.fetch_add(1, std::memory_order_relaxed);  // odd: writing
+  std::atomic_thread_fence(std::memory_order_release);
+  for (size_t i = 0; i < kSnapWords; ++i) snap_words_[i].store(words[i], std::memory_order_relaxed);
   snap_seq_.fetch_add(1, std::memory_order_release);  // even: done
 }
 
@@ -346,11 +365,20 @@ bool Controller::on_cycle(const RobotSample& s, int64_t now_ns, JointCommand& ou
     return true;
   }
   if (mode_ == BridgeMode::kFault) {
+    // Recovered: start over from where the robot is now (it may have moved
+    // during recovery), holding there.
     fault_.store(false, std::memory_order_relaxed);
     mode_ = BridgeMode::kHold;
+    q_ = prev_q_ = hold_q_ = s.q;
+    v_ = a_ = prev_v_ = prev_a_ = Joints{};
+    gripper_ = hold_g_ = s.gripper_width_m;
+    prev_ee_ = position(forward_kinematics(q_));
+    prev_ee_v_ = {0, 0, 0};
   }
 
-  const bool estop = estop_.load(std::memory_order_acquire);
+  const uint64_t events = estop_events_.load(std::memory_order_acquire);
+  const bool estop = estop_.load(std::memory_order_acquire) || events != estop_seen_;
+  estop_seen_ = events;
   if (estop && mode_ != BridgeMode::kEmergencyStop) {
     counters_.estops.fetch_add(1, std::memory_order_relaxed);
     mode_ = BridgeMode::kEmergencyStop;
@@ -373,9 +401,10 @@ bool Controller::on_cycle(const RobotSample& s, int64_t now_ns, JointCommand& ou
   const int64_t t = now_ns + cfg_.period_ns;
   Target tg;
   if (mode_ == BridgeMode::kTrajectory) {
-    tg = target_at(t);
+    tg = target_at(t, true);
     if (tg.valid) {
-      Target next = target_at(t + cfg_.period_ns);
+      // Look-ahead for the velocity feed-forward: the same schedule, no switching.
+      Target next = target_at(t + cfg_.period_ns, false);
       const double inv = 1e9 / static_cast<double>(cfg_.period_ns);
       for (size_t j = 0; j < kJoints; ++j) tg.v[j] = next.valid ? (next.q[j] - tg.q[j]) * inv : 0.0;
     } else {
@@ -408,9 +437,8 @@ bool Controller::on_cycle(const RobotSample& s, int64_t now_ns, JointCommand& ou
   if (const Check chk = command_safe(out); chk != Check::kOk) {
     // The TCP leaving the workspace (or too fast): brake. A joint-level
     // failure is never expected (the generator keeps margins); if it
-    // happens, brake from the last safe state too, and if even that fails
-    // the joint check, repeat the last command sent. Braking is accepted
-    // on the joint check alone: stopping is always the safe direction.
+    // happens, brake from the last safe state too. Braking is accepted on
+    // the joint check alone: stopping is always the safe direction.
     (chk == Check::kJoint ? counters_.safety_violations : counters_.workspace_stops)
         .fetch_add(1, std::memory_order_relaxed);
     q_ = q0;
@@ -422,10 +450,15 @@ bool Controller::on_cycle(const RobotSample& s, int64_t now_ns, JointCommand& ou
     active_ = -1;
     generate(nullptr, out);
     if (command_safe(out) == Check::kJoint) {
-      out.q = prev_q_;
-      out.gripper_width_m = g0;
+      // Last resort: brake from the state of the last command sent. That
+      // state passed this check, and braking from it stays within the
+      // limits by construction; a command that stopped dead instead would
+      // itself break the acceleration limit.
       q_ = prev_q_;
-      v_ = a_ = Joints{};
+      v_ = prev_v_;
+      a_ = prev_a_;
+      gripper_ = g0;
+      generate(nullptr, out);
     }
   }
   for (size_t j = 0; j < kJoints; ++j) {

@@ -47,8 +47,10 @@ class LibfrankaBackend final : public RobotBackend {
     return out;
   }
 
+  bool recovers_itself() const noexcept override { return true; }
+
   void run(CycleHandler& handler) override {
-    stop_ = false;
+    // stop_ is not cleared: a stop() that came before run() still counts.
     gripper_stop_ = false;
     gripper_thread_ = std::thread([this] { gripper_loop(); });
     while (!stop_) {

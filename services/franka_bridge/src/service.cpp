@@ -107,7 +107,6 @@ struct BridgeService::Impl {
     }
     const int64_t now = wall_ns();
     rate_chunks.tick(mono_ns());
-    lat_chunk_age.record(now - c.source_capture_ns);
     if (estop_engaged) {
       problem("chunk " + std::to_string(c.header.seq) + " ignored: emergency stop engaged");
       return;
@@ -118,6 +117,7 @@ struct BridgeService::Impl {
       problem(std::string("rejected chunk ") + std::to_string(c.header.seq) + " (" + to_string(r) + "): " + why);
       return;
     }
+    lat_chunk_age.record(now - c.source_capture_ns);  // accepted: a bounded age
     controller->submit(plan);
   }
 
@@ -280,6 +280,16 @@ int BridgeService::run() {
       m.stop_guard->trigger();
     }
   });
+  // Whatever happens on this thread, the control thread is stopped and
+  // joined before run() returns or throws.
+  struct JoinControl {
+    Impl& m;
+    std::thread& t;
+    ~JoinControl() {
+      m.backend->stop();
+      if (t.joinable()) t.join();
+    }
+  } join_control{m, control};
   dds::WaitSet ws(*m.participant);
   ws.on_data(*m.chunk_reader, [&] {
     m.chunk_reader->take_each([&](const pp_msg_ActionChunk& c, const dds_sample_info_t&) { m.on_chunk(c); });
@@ -329,7 +339,7 @@ int BridgeService::run() {
       m.publish_status(status_period);
     }
     // A reflex stopped the robot: recover after a pause, then hold.
-    if (m.controller->fault()) {
+    if (m.controller->fault() && !m.backend->recovers_itself()) {
       if (fault_since == 0) fault_since = t;
       if (t - fault_since > 500 * kNsPerMs && m.backend->recover()) {
         ++m.recoveries;

@@ -87,7 +87,7 @@ const RobotSample& SimFranka::step(const JointCommand& c) noexcept {
 }
 
 void SimFranka::run(CycleHandler& handler) {
-  stop_.store(false, std::memory_order_relaxed);
+  // stop_ is not cleared here: a stop() that came before run() still counts.
   JointCommand cmd;
   cmd.q = state_.q;
   cmd.gripper_width_m = state_.gripper_width_m;

@@ -67,6 +67,7 @@ struct PolicyService::Impl {
   std::string goal_cell;
 
   int active = -1;         // slot serving the current encoder
+  std::string active_source;  // header.source_id of the stream it serves
   uint32_t epoch = 0;      // bumped on every reset and policy switch
   uint64_t chunk_seq = 0;  // header.seq of ActionChunk
   bool pending = false;    // a frame was appended since the last inference
@@ -171,8 +172,11 @@ struct PolicyService::Impl {
       refusal = "refusing features of encoder " + std::string(s.encoder_id) + " (fingerprint " +
                 hex(s.encoder_fingerprint) + "): no registered policy (registered: " + known + ")";
       problem(refusal);
-      if (active >= 0 && !is_goal) {
-        active = -1;  // the robot must not run the old policy on these features
+      // The stream being served switched to an unregistered encoder (a hot
+      // swap upstream): the old policy must not act on it. Another producer
+      // on the cell (misconfiguration) does not stop the served stream.
+      if (active >= 0 && !is_goal && active_source == s.header.source_id) {
+        active = -1;
         reset_episode("unregistered encoder");
       }
       return;
@@ -206,6 +210,7 @@ struct PolicyService::Impl {
               " ms old (max_feature_age_ms " + std::to_string(static_cast<int64_t>(cfg.max_feature_age_ms())) + ")");
       return;
     }
+    bool bumped = false;
     if (idx != active) {
       if (active >= 0 || switches == 0) {
         spdlog::info("encoder {} ({}) -> policy {} from {}", s.encoder_id, hex(s.encoder_fingerprint),
@@ -213,8 +218,10 @@ struct PolicyService::Impl {
       }
       ++switches;
       active = idx;
+      active_source = s.header.source_id;
       sl.window->reset();
       reset_episode("policy switch");
+      bumped = true;
     }
     if (o.proprio_dim > 0) {
       if (!have_state || mono_ns() - state_rx_ns > static_cast<int64_t>(cfg.max_state_age_ms() * 1e6)) {
@@ -234,7 +241,10 @@ struct PolicyService::Impl {
                 std::to_string(sl.window->newest_seq()) + ": dropped");
         return;
       case FrameVerdict::kGap: gaps += sl.window->missed(); break;
-      case FrameVerdict::kNewEpisode: reset_episode("window start"); break;
+      case FrameVerdict::kNewEpisode:
+        if (!bumped) reset_episode("window start");
+        active_source = s.header.source_id;
+        break;
       case FrameVerdict::kAppended: break;
     }
     decode(sl, s, sl.window->slot());
@@ -410,6 +420,20 @@ PolicyService::PolicyService(const config::PolicyTrunkConfig& cfg) : impl_(std::
       throw ConfigError("policies[" + std::to_string(i) + "]: checkpoint proprio_dim " +
                         std::to_string(c.obs.proprio_dim) +
                         ": the service feeds 7 (joint positions) or 8 (joint positions + gripper width)");
+    }
+    {
+      // What the franka-bridge executes: 7 values (xyz, rotation vector,
+      // gripper) for end-effector spaces, 8 (7 joints, gripper) for joint
+      // spaces; at most 64 steps, dt 1 ms .. 1 s.
+      const bool ee = c.action.space == models::ActionSpaceKind::kEeDeltaPose ||
+                      c.action.space == models::ActionSpaceKind::kEeAbsolutePose;
+      const int64_t dim = ee ? 7 : 8;
+      if (c.action.dim != dim || c.action.chunk > 64 || c.action.dt_s < 1e-3 || c.action.dt_s > 1.0) {
+        throw ConfigError("policies[" + std::to_string(i) + "] (" + reg.checkpoint_dir() + "): action dim " +
+                          std::to_string(c.action.dim) + ", chunk " + std::to_string(c.action.chunk) + ", dt " +
+                          std::to_string(c.action.dt_s) + " s; the franka-bridge executes " + models::to_string(c.action.space) +
+                          " chunks of dim " + std::to_string(dim) + ", at most 64 steps, dt 1 ms .. 1 s");
+      }
     }
     const int64_t P = c.obs.tokens_per_frame();
     sl.window = std::make_unique<FrameWindow>(c.obs.frames, P * c.obs.token_dim, c.obs.proprio_dim);

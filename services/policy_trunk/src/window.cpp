@@ -35,9 +35,10 @@ FrameVerdict FrameWindow::push(const std::string& source, uint64_t frame_seq, in
   if (!restart) {
     if (frame_seq == last_seq_) return FrameVerdict::kDuplicate;
     if (frame_seq < last_seq_) {
-      // A producer that restarted counts from 1 again; anything else older
-      // than the newest frame arrived out of order.
-      if (frame_seq != 1) return FrameVerdict::kOutOfOrder;
+      // A producer that restarted counts from 1 again, or at least sends
+      // newer captures; anything else older than the newest frame arrived
+      // out of order.
+      if (frame_seq != 1 && capture_ns <= last_capture_ns_) return FrameVerdict::kOutOfOrder;
       restart = true;
     } else if (capture_ns - last_capture_ns_ > episode_gap_ns || capture_ns < last_capture_ns_) {
       restart = true;

@@ -48,7 +48,8 @@ class ChunkGate {
   /// in `now` (delta actions accumulate from the commanded TCP pose).
   /// Returns kNone on success; otherwise why (details in `why`).
   Rejection admit(const pp_msg_ActionChunk& c, const Snapshot& now, int64_t now_ns, Plan& plan, std::string& why);
-  /// Forget the producer (liveliness lost: a restarted policy starts over).
+  /// Forget the producer (liveliness lost: a restarted policy starts over,
+  /// another producer may take over at once).
   void reset() noexcept;
   uint64_t rejected(Rejection r) const noexcept { return counts_[static_cast<size_t>(r)]; }
   uint64_t accepted() const noexcept { return counts_[0]; }
@@ -57,6 +58,7 @@ class ChunkGate {
   GateConfig cfg_;
   std::string source_;
   uint64_t last_seq_ = 0;
+  int64_t last_capture_ns_ = 0, last_accept_ns_ = 0;
   uint32_t epoch_ = 0;
   std::array<uint64_t, static_cast<size_t>(Rejection::kCount)> counts_{};
 };

@@ -13,6 +13,7 @@
 #include <array>
 #include <atomic>
 #include <cstdint>
+#include <type_traits>
 
 #include "pp/franka_bridge/robot.hpp"
 
@@ -82,6 +83,8 @@ struct Snapshot {
   uint32_t active_epoch = 0;
 };
 
+static_assert(std::is_trivially_copyable_v<Snapshot>, "the seqlock copies Snapshot as words");
+
 class Controller final : public CycleHandler {
  public:
   Controller(const ControllerConfig& config, const RobotSample& initial);
@@ -115,7 +118,9 @@ class Controller final : public CycleHandler {
     bool valid = false;
   };
   void take_plans(int64_t now_ns) noexcept;
-  Target target_at(int64_t t_ns) noexcept;
+  /// advance: make the scheduling decisions (switch, splice) for t; false:
+  /// evaluate the current schedule only (look-ahead).
+  Target target_at(int64_t t_ns, bool advance) noexcept;
   bool plan_point(const Plan& p, int64_t t_ns, Joints& q, double& g) const noexcept;
   void generate(const Target* target, JointCommand& out) noexcept;
   enum class Check { kOk, kJoint, kWorkspace };
@@ -130,6 +135,8 @@ class Controller final : public CycleHandler {
   std::atomic<uint32_t> q_head_{0}, q_tail_{0};
   std::atomic<uint32_t> hold_request_{0};
   std::atomic<bool> estop_{false}, fault_{false};
+  std::atomic<uint64_t> estop_events_{0};
+  uint64_t estop_seen_ = 0;
 
   // control-thread state
   std::array<Plan, kMaxPlans> plans_{};
@@ -146,9 +153,11 @@ class Controller final : public CycleHandler {
   Joints prev_q_{}, prev_v_{}, prev_a_{};  // of the last command sent (safety check)
   std::array<double, 3> prev_ee_{}, prev_ee_v_{};
 
-  // seqlock-protected snapshot
+  // seqlock-protected snapshot (control thread writes, any thread reads)
+  static constexpr size_t kSnapWords = (sizeof(Snapshot) + 7) / 8;
   mutable std::atomic<uint64_t> snap_seq_{0};
-  Snapshot snap_{};
+  std::array<std::atomic<uint64_t>, kSnapWords> snap_words_{};
+  Snapshot snap_{};  // control thread's staging copy
 };
 
 }  // namespace pp::franka_bridge

@@ -68,8 +68,12 @@ class RobotBackend {
   /// Clears a reflex / error state (the robot stopped itself). Returns
   /// whether the robot is ready again.
   virtual bool recover() = 0;
-  /// Makes run() return at the next cycle; any thread.
+  /// Makes run() return at the next cycle (also when called before run());
+  /// any thread.
   virtual void stop() noexcept = 0;
+  /// True when run() recovers from reflexes itself (libfranka: recovery must
+  /// happen on the control thread); else the service calls recover().
+  virtual bool recovers_itself() const noexcept { return false; }
   /// Control period.
   virtual int64_t period_ns() const noexcept = 0;
 };

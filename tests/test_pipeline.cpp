@@ -1,0 +1,140 @@
+// The whole system on loopback: camera-encoder, policy-trunk and
+// franka-bridge as real processes (tiny golden encoder, a matching random
+// policy, SimFranka), started by the launcher; the robot moves, holds when
+// the encoder is killed, resumes when it is restarted, and holds when the
+// encoder is hot-swapped to one no policy is registered for.
+
+#include <gtest/gtest.h>
+#include <signal.h>
+
+#include <cstdlib>
+#include <filesystem>
+
+#include "demo_models.hpp"
+#include "deployment.pb.h"
+#include "launcher.hpp"
+#include "monitor.hpp"
+#include "pp/config/config.hpp"
+#include "pp/msgs/types.hpp"
+#include "support.hpp"
+
+namespace {
+
+std::string golden(const std::string& name) {
+  const char* env = std::getenv("PP_SHARED_DIR");
+  return std::string(env && env[0] ? env : pp::test::source_dir() + "/../shared") + "/golden/" + name;
+}
+
+std::string join_args(const std::vector<std::string>& v) {
+  std::string s;
+  for (const auto& a : v) s += "'" + a + "' ";
+  return s;
+}
+
+TEST(Demo, LoopbackDemoRunsThePipelineEndToEnd) {
+  auto opts = pp::test::isolated();
+  const std::string dir = pp::test::temp_dir();
+  std::vector<std::string> argv = {PP_TEST_DEMO, "--duration-s", "8", "--encoder-model", golden("dinov2_tiny_reg4"),
+                                   "--run-dir", dir, "--rate-hz", "10"};
+  for (auto& a : pp::test::dds_args(opts)) argv.push_back(a);
+  std::string out;
+  ASSERT_EQ(pp::test::run_command(join_args(argv), &out), 0) << out;
+  EXPECT_NE(out.find("RANDOM WEIGHTS"), std::string::npos) << out;
+  EXPECT_NE(out.find("robot TRAJECTORY"), std::string::npos) << out;
+  EXPECT_NE(out.find("capture -> executing on the robot"), std::string::npos) << out;
+  EXPECT_NE(out.find("chunks_accepted="), std::string::npos) << out;
+  EXPECT_TRUE(std::filesystem::exists(dir + "/loopback.deploy.pbtxt"));
+}
+
+struct Pipeline {
+  std::string dir;
+  pp::config::Deployment dep;
+  std::unique_ptr<pp::launch::Launcher> launcher;
+  std::unique_ptr<pp::dds::Participant> participant;
+  std::unique_ptr<pp::launch::Monitor> monitor;
+
+  explicit Pipeline(const pp::dds::ParticipantOptions& o) : dir(pp::test::temp_dir()) {
+    pp::launch::LoopbackOptions lo;
+    lo.encoder_dir = golden("dinov2_tiny_reg4");
+    lo.policy_dir = pp::launch::write_demo_policy(dir, lo.encoder_dir, 1, 320, 240);
+    lo.rate_hz = 10;
+    lo.domain_id = o.domain_id;
+    lo.partition = o.partition;
+    lo.cyclone_config = o.cyclone_config;
+    lo.chunk_deadline_ms = 600;
+    lo.chunk_lease_ms = 1000;
+    const std::string file = pp::launch::write_loopback_deployment(dir, lo);
+    pp::config::load(file, {}, dep);
+    launcher = std::make_unique<pp::launch::Launcher>(dep, file, "localhost", dir, pp::launch::built_binaries());
+    participant = std::make_unique<pp::dds::Participant>(launcher->dds_options("test"));
+    monitor = std::make_unique<pp::launch::Monitor>(*participant);
+    launcher->start();
+  }
+  // Polls until `done` or the timeout; false on timeout.
+  bool until(const std::function<bool()>& done, double seconds) {
+    const int64_t end = pp::mono_ns() + static_cast<int64_t>(seconds * 1e9);
+    while (!done()) {
+      if (pp::mono_ns() > end) return false;
+      monitor->poll(50 * pp::kNsPerMs);
+    }
+    return true;
+  }
+  std::string where() const { return " (logs in " + dir + ")"; }
+};
+
+TEST(Pipeline, KilledEncoderMakesTheBridgeHoldAndARestartResumes) {
+  Pipeline p(pp::test::isolated());
+  auto& m = *p.monitor;
+  ASSERT_TRUE(p.until([&] { return m.executed_chunks() >= 5 && m.robot_mode() == pp_msg_CONTROL_MODE_TRAJECTORY; }, 40))
+      << "pipeline did not reach TRAJECTORY" << p.where();
+  p.launcher->signal("camera_encoder", SIGKILL);
+  const int64_t killed = pp::mono_ns();
+  // Features stop -> no chunks -> the last chunk runs out (0.9 s) or the
+  // 600 ms deadline fires: hold.
+  ASSERT_TRUE(p.until([&] { return m.robot_mode() == pp_msg_CONTROL_MODE_HOLD; }, 5)) << p.where();
+  const double held_after = static_cast<double>(pp::mono_ns() - killed) / 1e9;
+  EXPECT_LT(held_after, 3.0);
+  const uint64_t executed = m.executed_chunks();
+  p.launcher->restart("camera_encoder");
+  ASSERT_TRUE(p.until([&] { return m.executed_chunks() >= executed + 3 && m.robot_mode() == pp_msg_CONTROL_MODE_TRAJECTORY; },
+                      40))
+      << "did not resume after the encoder restarted" << p.where();
+  std::printf("hold %.2f s after kill -9 of the encoder; resumed after restart\n", held_after);
+  const auto codes = p.launcher->stop();
+  for (const auto& [name, code] : codes) EXPECT_EQ(code, 0) << name << p.where();
+  EXPECT_EQ(m.counter("franka_bridge", "safety_violations"), 0u);
+}
+
+TEST(Pipeline, HotSwapToAnUnregisteredEncoderHoldsAndSwappingBackResumes) {
+  auto opts = pp::test::isolated();
+  Pipeline p(opts);
+  auto& m = *p.monitor;
+  ASSERT_TRUE(p.until([&] { return m.executed_chunks() >= 3; }, 40)) << p.where();
+  std::string dds;
+  for (const auto& a : pp::test::dds_args(opts)) dds += " '" + a + "'";
+  std::string out;
+  // dinov2_tiny_swiglu: no policy is registered for it.
+  ASSERT_EQ(pp::test::run_command(std::string(PP_TEST_PPCTL) + dds + " encoder swap --target camera_encoder --model " +
+                                      golden("dinov2_tiny_swiglu") + " --timeout-s 60",
+                                  &out),
+            0)
+      << out;
+  ASSERT_TRUE(p.until([&] { return m.encoder_id() == "dinov2_tiny_swiglu"; }, 10)) << p.where();
+  ASSERT_TRUE(p.until([&] { return m.robot_mode() == pp_msg_CONTROL_MODE_HOLD; }, 5)) << p.where();
+  ASSERT_TRUE(p.until([&] { return m.counter("policy_trunk", "features_refused_encoder") > 0; }, 5)) << p.where();
+  const uint64_t chunks = m.chunks();
+  p.until([] { return false; }, 1.0);
+  EXPECT_EQ(m.chunks(), chunks) << "chunks computed from an unregistered encoder";
+  // Back to the registered encoder: chunks and motion resume.
+  ASSERT_EQ(pp::test::run_command(std::string(PP_TEST_PPCTL) + dds + " encoder swap --target camera_encoder --model " +
+                                      golden("dinov2_tiny_reg4") + " --timeout-s 60",
+                                  &out),
+            0)
+      << out;
+  const uint64_t executed = m.executed_chunks();
+  ASSERT_TRUE(p.until([&] { return m.executed_chunks() >= executed + 3; }, 30)) << p.where();
+  const auto codes = p.launcher->stop();
+  for (const auto& [name, code] : codes) EXPECT_EQ(code, 0) << name << p.where();
+}
+
+}  // namespace
