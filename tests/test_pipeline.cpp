@@ -8,6 +8,9 @@
 #include <signal.h>
 
 #include <cstdlib>
+#include <climits>
+#include <cmath>
+#include <cstring>
 #include <filesystem>
 
 #include "demo_models.hpp"
@@ -15,6 +18,7 @@
 #include "launcher.hpp"
 #include "monitor.hpp"
 #include "pp/config/config.hpp"
+#include "pp/msgs/sample.hpp"
 #include "pp/msgs/types.hpp"
 #include "support.hpp"
 
@@ -53,10 +57,14 @@ struct Pipeline {
   std::unique_ptr<pp::dds::Participant> participant;
   std::unique_ptr<pp::launch::Monitor> monitor;
 
-  explicit Pipeline(const pp::dds::ParticipantOptions& o) : dir(pp::test::temp_dir()) {
+  explicit Pipeline(const pp::dds::ParticipantOptions& o, bool second_policy = false) : dir(pp::test::temp_dir()) {
     pp::launch::LoopbackOptions lo;
     lo.encoder_dir = golden("dinov2_tiny_reg4");
     lo.policy_dir = pp::launch::write_demo_policy(dir, lo.encoder_dir, 1, 320, 240);
+    if (second_policy) {  // a policy registered for the swiglu encoder too: a compatible swap
+      const std::string enc2 = golden("dinov2_tiny_swiglu");
+      lo.more_policies.push_back({enc2, pp::launch::write_demo_policy(dir, enc2, 1, 320, 240, 3, "vqbet-swiglu")});
+    }
     lo.rate_hz = 10;
     lo.domain_id = o.domain_id;
     lo.partition = o.partition;
@@ -133,6 +141,122 @@ TEST(Pipeline, HotSwapToAnUnregisteredEncoderHoldsAndSwappingBackResumes) {
       << out;
   const uint64_t executed = m.executed_chunks();
   ASSERT_TRUE(p.until([&] { return m.executed_chunks() >= executed + 3; }, 30)) << p.where();
+  const auto codes = p.launcher->stop();
+  for (const auto& [name, code] : codes) EXPECT_EQ(code, 0) << name << p.where();
+}
+
+TEST(Pipeline, KilledPolicyMakesTheBridgeHoldAndARestartResumes) {
+  Pipeline p(pp::test::isolated());
+  auto& m = *p.monitor;
+  ASSERT_TRUE(p.until([&] { return m.executed_chunks() >= 5 && m.robot_mode() == pp_msg_CONTROL_MODE_TRAJECTORY; }, 40))
+      << p.where();
+  p.launcher->signal("policy_trunk", SIGKILL);
+  const int64_t killed = pp::mono_ns();
+  ASSERT_TRUE(p.until([&] { return m.robot_mode() == pp_msg_CONTROL_MODE_HOLD; }, 5)) << p.where();
+  const double held_after = static_cast<double>(pp::mono_ns() - killed) / 1e9;
+  EXPECT_LT(held_after, 3.0);
+  // The restarted policy counts its chunks from 1 again: accepted as a new producer.
+  const uint64_t executed = m.executed_chunks();
+  p.launcher->restart("policy_trunk");
+  ASSERT_TRUE(p.until([&] { return m.executed_chunks() >= executed + 3; }, 40)) << "did not resume" << p.where();
+  std::printf("hold %.2f s after kill -9 of the policy; resumed after restart\n", held_after);
+  const auto codes = p.launcher->stop();
+  for (const auto& [name, code] : codes) EXPECT_EQ(code, 0) << name << p.where();
+}
+
+TEST(Pipeline, HotSwapToARegisteredEncoderSwitchesThePolicyWithoutARestart) {
+  auto opts = pp::test::isolated();
+  Pipeline p(opts, true);
+  auto& m = *p.monitor;
+  ASSERT_TRUE(p.until([&] { return m.executed_chunks() >= 3; }, 40)) << p.where();
+  std::string dds;
+  for (const auto& a : pp::test::dds_args(opts)) dds += " '" + a + "'";
+  std::string out;
+  const int64_t t0 = pp::mono_ns();
+  ASSERT_EQ(pp::test::run_command(std::string(PP_TEST_PPCTL) + dds + " encoder swap --target camera_encoder --model " +
+                                      golden("dinov2_tiny_swiglu") + " --timeout-s 60",
+                                  &out),
+            0)
+      << out;
+  ASSERT_TRUE(p.until([&] { return m.encoder_id() == "dinov2_tiny_swiglu"; }, 10)) << p.where();
+  const uint64_t executed = m.executed_chunks();
+  ASSERT_TRUE(p.until([&] { return m.executed_chunks() >= executed + 3; }, 20)) << p.where();
+  EXPECT_GE(m.counter("policy_trunk", "policy_switches"), 2u);
+  EXPECT_EQ(m.counter("policy_trunk", "features_refused_encoder"), 0u);
+  std::printf("compatible swap: chunks of the new policy executing %.2f s after the command\n",
+              static_cast<double>(pp::mono_ns() - t0) / 1e9);
+  const auto codes = p.launcher->stop();
+  for (const auto& [name, code] : codes) EXPECT_EQ(code, 0) << name << p.where();
+}
+
+// A rogue publisher on the pipeline's topics: NaN, wrong shapes, stale and
+// future stamps, a second producer, floods. Nothing crashes, everything is
+// counted, the robot never violates a limit, the real pipeline keeps going.
+TEST(Pipeline, RoguePublisherIsCountedAndChangesNothing) {
+  auto opts = pp::test::isolated();
+  Pipeline p(opts);
+  auto& m = *p.monitor;
+  ASSERT_TRUE(p.until([&] { return m.executed_chunks() >= 3; }, 40)) << p.where();
+  pp::dds::Participant rogue(p.launcher->dds_options("rogue"));
+  pp::dds::QosSpec cq = pp::dds::profile("chunks");
+  cq.deadline_ns = 500 * pp::kNsPerMs;
+  cq.lease_ns = 1000 * pp::kNsPerMs;
+  pp::dds::EndpointOptions raw;
+  raw.check_samples = false;  // the rogue sends what our writers would refuse
+  pp::dds::Writer<pp_msg_ActionChunk> chunks(rogue, cq, raw);
+  pp::dds::Writer<pp_msg_PatchFeatures> features(rogue, pp::dds::profile("features"), raw);
+  ASSERT_TRUE(chunks.wait_for_readers(2, 10 * pp::kNsPerS));  // bridge + monitor
+  ASSERT_TRUE(features.wait_for_readers(2, 10 * pp::kNsPerS));  // trunk + monitor
+  std::vector<float> payload(70, 0.001f);
+  std::vector<uint8_t> fbytes(256 * 96 * 4, 0);
+  const int64_t now = pp::wall_ns();
+  for (int i = 0; i < 600; ++i) {
+    pp_msg_ActionChunk c{};
+    pp::msgs::set_header(c.header, "rogue", static_cast<uint64_t>(i + 1), now);
+    pp::msgs::set_string(c.cell_id, "cell0");
+    pp::msgs::set_string(c.policy_id, "vqbet-demo");
+    c.epoch = 1000;
+    c.source_capture_ns = i % 3 == 0 ? now - 60'000'000'000 : (i % 3 == 1 ? INT64_MIN + 1 : now);
+    c.t0_ns = i % 5 == 0 ? INT64_MAX - 1 : now;
+    c.dt_ns = 100'000'000;
+    c.horizon = 10;
+    c.action_dim = i % 2 == 0 ? 7 : 9;
+    c.action_space = pp_msg_ACTION_SPACE_EE_DELTA_POSE;
+    payload[static_cast<size_t>(i % 70)] = i % 4 == 0 ? std::nanf("") : 1e30f;
+    pp::msgs::borrow(c.payload, payload.data(), 70);
+    chunks.write(c);
+    pp_msg_PatchFeatures f{};
+    pp::msgs::set_header(f.header, "rogue_encoder", static_cast<uint64_t>(i + 1), now);
+    pp::msgs::set_string(f.cell_id, "cell0");
+    f.frame_seq = static_cast<uint64_t>(i + 1);
+    int64_t cap = now;
+    pp::msgs::borrow(f.capture_ns, &cap, 1);
+    f.encode_start_ns = f.encode_end_ns = now;
+    pp::msgs::set_string(f.encoder_id, "dinov2_tiny_reg4");
+    f.num_views = 1;
+    f.grid_h = f.grid_w = 16;
+    f.token_dim = static_cast<uint16_t>(i % 2 == 0 ? 96 : 95);  // registered shape, or not
+    f.dtype = pp_msg_TENSOR_DTYPE_F32;
+    const size_t n = 256u * f.token_dim * 4;
+    if (i % 7 == 0) {
+      const float bad = std::nanf("");
+      std::memcpy(fbytes.data(), &bad, 4);
+    } else {
+      std::memset(fbytes.data(), 0, 4);
+    }
+    pp::msgs::borrow(f.payload, fbytes.data(), n);
+    features.write(f);
+  }
+  p.until([] { return false; }, 2.0);
+  const uint64_t executed = m.executed_chunks();
+  ASSERT_TRUE(p.until([&] { return m.executed_chunks() >= executed + 3; }, 20)) << "the pipeline stopped" << p.where();
+  EXPECT_TRUE(p.launcher->exited().empty()) << "a service died" << p.where();
+  EXPECT_GT(m.counter("franka_bridge", "chunks_rejected_order") + m.counter("franka_bridge", "chunks_invalid_on_wire"), 0u);
+  EXPECT_GT(m.counter("policy_trunk", "features_other_producer") + m.counter("policy_trunk", "features_refused_shape") +
+                m.counter("policy_trunk", "features_invalid"),
+            0u);
+  EXPECT_EQ(m.counter("franka_bridge", "safety_violations"), 0u);
+  EXPECT_EQ(m.counter("franka_bridge", "robot_faults"), 0u);
   const auto codes = p.launcher->stop();
   for (const auto& [name, code] : codes) EXPECT_EQ(code, 0) << name << p.where();
 }

@@ -18,14 +18,14 @@ std::string write_demo_encoder(const std::string& dir, unsigned seed) {
 }
 
 std::string write_demo_policy(const std::string& dir, const std::string& encoder_dir, int views, int cam_w, int cam_h,
-                              unsigned seed) {
+                              unsigned seed, const std::string& name) {
   const models::Dinov2Config enc = models::Dinov2Config::load(encoder_dir);
   const std::string pp_json = encoder_dir + "/preprocessor_config.json";
   const vision::PreprocessConfig pc = std::filesystem::exists(pp_json) ? vision::PreprocessConfig::from_hf(pp_json)
                                                                         : vision::PreprocessConfig::dinov2_default();
   const auto [h, w] = pc.output_size(cam_h, cam_w);
   models::PolicyConfig c;
-  c.policy_id = "vqbet-demo";
+  c.policy_id = name;
   c.encoder_id = std::filesystem::path(encoder_dir).filename().string();
   c.encoder_fingerprint = 0;  // any weights of this encoder id: the demo encoder is random too
   c.obs.frames = 2;
@@ -52,7 +52,7 @@ std::string write_demo_policy(const std::string& dir, const std::string& encoder
   c.vqbet.bin_hidden = {256, 256};
   c.vqbet.offset_hidden = {256, 256};
   c.vqbet.decoder_hidden = {128, 128};
-  const std::string out = dir + "/vqbet-demo";
+  const std::string out = dir + "/" + name;
   models::write_random_policy(out, c, seed);
   return out;
 }
@@ -77,10 +77,15 @@ std::string write_loopback_deployment(const std::string& run_dir, const Loopback
         "identity { service_id: \"camera_encoder\" cell_id: \"cell0\" }\nlog { level: \"warn\" }\n" + cams +
             "encoder { model_dir: \"" + o.encoder_dir + "\" threads: 1 }\nrate_hz: " + std::to_string(o.rate_hz) +
             "\nstatus_period_s: 0.5\n");
+  std::string more;
+  for (const auto& [enc, ckpt] : o.more_policies) {
+    more += "policies { encoder_id: \"" + std::filesystem::path(enc).filename().string() + "\" checkpoint_dir: \"" +
+            ckpt + "\" }\n";
+  }
   write(run_dir + "/policy_trunk.pbtxt",
         "identity { service_id: \"policy_trunk\" cell_id: \"cell0\" }\nlog { level: \"warn\" }\n"
         "policies { encoder_id: \"" + encoder_id + "\" checkpoint_dir: \"" + o.policy_dir +
-            "\" }\nthreads: 1\nargmax: true\nmax_feature_age_ms: 2000\nmax_state_age_ms: 2000\nstatus_period_s: 0.5\n"
+            "\" }\n" + more + "threads: 1\nargmax: true\nmax_feature_age_ms: 2000\nmax_state_age_ms: 2000\nstatus_period_s: 0.5\n"
             "chunk_deadline_ms: " + std::to_string(std::min(500.0, o.chunk_deadline_ms)) +
             "\nchunk_lease_ms: " + std::to_string(std::min(1000.0, o.chunk_lease_ms)) + "\n");
   write(run_dir + "/franka_bridge.pbtxt",

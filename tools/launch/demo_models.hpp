@@ -8,6 +8,8 @@
 
 #include <cstdint>
 #include <string>
+#include <utility>
+#include <vector>
 
 namespace pp::launch {
 
@@ -19,7 +21,7 @@ std::string write_demo_encoder(const std::string& dir, unsigned seed = 1);
 /// after its preprocessing), end-effector delta actions scaled to a few
 /// millimetres per step, and returns its folder (`<dir>/vqbet-demo`).
 std::string write_demo_policy(const std::string& dir, const std::string& encoder_dir, int views, int cam_w, int cam_h,
-                              unsigned seed = 2);
+                              unsigned seed = 2, const std::string& name = "vqbet-demo");
 
 struct LoopbackOptions {
   std::string encoder_dir, policy_dir;  ///< absolute paths
@@ -28,6 +30,8 @@ struct LoopbackOptions {
   uint32_t domain_id = 0;
   std::string partition, cyclone_config;
   double chunk_deadline_ms = 2000, chunk_lease_ms = 3000, max_chunk_age_ms = 2000;
+  /// More policies for the trunk's registry: {encoder folder, checkpoint} (hot swaps).
+  std::vector<std::pair<std::string, std::string>> more_policies;
 };
 /// Writes the three service configs and `loopback.deploy.pbtxt` (all three
 /// services on localhost, SimFranka, synthetic 320x240 cameras) into

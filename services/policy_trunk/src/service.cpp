@@ -68,6 +68,7 @@ struct PolicyService::Impl {
 
   int active = -1;         // slot serving the current encoder
   std::string active_source;  // header.source_id of the stream it serves
+  int64_t last_accepted_ns = 0;
   uint32_t epoch = 0;      // bumped on every reset and policy switch
   uint64_t chunk_seq = 0;  // header.seq of ActionChunk
   bool pending = false;    // a frame was appended since the last inference
@@ -86,7 +87,7 @@ struct PolicyService::Impl {
   RateMeter rate_in, rate_out;
   uint64_t published = 0, write_failures = 0, refused_encoder = 0, refused_shape = 0, stale = 0, duplicates = 0,
            out_of_order = 0, gaps = 0, episodes = 0, switches = 0, waiting_goal = 0, waiting_state = 0,
-           infer_errors = 0, bad_outputs = 0, other_cells = 0, future = 0;
+           infer_errors = 0, bad_outputs = 0, other_cells = 0, future = 0, other_producers = 0;
   std::string last_problem;  // the newest problem of this status window
   std::string refusal;       // why features are being refused now (cleared by accepted features)
 
@@ -204,9 +205,21 @@ struct PolicyService::Impl {
       }
       return;
     }
-    if (now - oldest > static_cast<int64_t>(cfg.max_feature_age_ms() * 1e6)) {
+    // One producer per cell at a time: another is served once the current
+    // one has been quiet for episode_gap_ms (a second encoder on the cell is
+    // a misconfiguration or a rogue; interleaving would reset the window on
+    // every frame).
+    if (idx == active && !active_source.empty() && active_source != s.header.source_id &&
+        now < last_accepted_ns + static_cast<int64_t>(cfg.episode_gap_ms() * 1e6)) {
+      ++other_producers;
+      problem("features from '" + std::string(s.header.source_id) + "' dropped: cell " + cfg.identity().cell_id() +
+              " is served from '" + active_source + "'");
+      return;
+    }
+    if (oldest < now - static_cast<int64_t>(cfg.max_feature_age_ms() * 1e6)) {
       ++stale;
-      problem("features " + std::to_string(s.frame_seq) + " are " + std::to_string((now - oldest) / 1000000) +
+      const int64_t age = now - std::max(oldest, now - int64_t{1'000'000'000'000'000});
+      problem("features " + std::to_string(s.frame_seq) + " are " + std::to_string(age / 1000000) +
               " ms old (max_feature_age_ms " + std::to_string(static_cast<int64_t>(cfg.max_feature_age_ms())) + ")");
       return;
     }
@@ -254,6 +267,7 @@ struct PolicyService::Impl {
       if (o.proprio_dim == 8) p[7] = static_cast<float>(state.gripper_width_m);
     }
     refusal.clear();
+    last_accepted_ns = now;
     src_seq = s.frame_seq;
     src_fp = s.encoder_fingerprint;
     src_capture_ns = oldest;
@@ -373,6 +387,7 @@ struct PolicyService::Impl {
     r.counter("features_out_of_order", out_of_order);
     r.counter("features_missed_in_gaps", gaps);
     r.counter("features_other_cell", other_cells);
+    r.counter("features_other_producer", other_producers);
     r.counter("features_invalid", features_reader->counters().invalid + features_reader->counters().too_large);
     r.counter("states_invalid", state_reader->counters().invalid + state_reader->counters().too_large);
     r.counter("goals_invalid", goal_reader->counters().invalid + goal_reader->counters().too_large);
