@@ -4,6 +4,8 @@
 
 #include <gtest/gtest.h>
 
+#include "deployment.pb.h"
+
 #include <filesystem>
 #include <fstream>
 
@@ -44,6 +46,11 @@ TEST(Config, DeployFilesLoadAndValidate) {
   ASSERT_NO_THROW(pp::config::load(deploy + "/policy_trunk.pbtxt", {}, pol));
   FrankaBridgeConfig br;
   ASSERT_NO_THROW(pp::config::load(deploy + "/franka_bridge.pbtxt", {}, br));
+  for (const char* d : {"/loopback.deploy.pbtxt", "/multihost.deploy.pbtxt"}) {
+    pp::config::Deployment dep;
+    ASSERT_NO_THROW(pp::config::load(deploy + d, {}, dep)) << d;
+    EXPECT_EQ(dep.services_size(), 3) << d;
+  }
   EXPECT_EQ(br.control_rate_hz(), 1000.0);
 }
 

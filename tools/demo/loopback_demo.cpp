@@ -46,11 +46,12 @@ int main(int argc, char** argv) {
     pp::Args args(argc, argv,
                   {"duration-s", "encoder-model", "policy-checkpoint", "views", "rate-hz", "run-dir", "domain",
                    "partition", "cyclone"},
-                  {"help", "quiet"});
+                  {"help", "quiet", "real-robot-policy"});
     if (args.has("help")) {
       std::printf(
           "usage: pp_loopback_demo [--duration-s 20] [--encoder-model HF_DIR] [--policy-checkpoint DIR] [--views 1]\n"
-          "                        [--rate-hz 5] [--run-dir DIR] [--quiet]\n%s",
+          "                        [--rate-hz 5] [--run-dir DIR] [--real-robot-policy] [--quiet]\n"
+          "  --real-robot-policy   a random policy in the paper's real-robot trunk/head shapes (else a light one)\n%s",
           pp::tools::kDdsFlagsHelp);
       return 0;
     }
@@ -78,10 +79,12 @@ int main(int argc, char** argv) {
     encoder = std::filesystem::absolute(encoder).string();
     if (policy.empty()) {
       const std::string built = std::string(PP_DEMO_MODELS_DIR) + "/vqbet-demo";
-      policy = views == 1 && std::filesystem::exists(built + "/model.safetensors") &&
+      policy = views == 1 && !args.has("real-robot-policy") && std::filesystem::exists(built + "/model.safetensors") &&
                        encoder == std::filesystem::absolute(std::string(PP_DEMO_MODELS_DIR) + "/dinov2-small-demo").string()
                    ? built
-                   : pp::launch::write_demo_policy(run_dir, encoder, views, 320, 240);
+                   : pp::launch::write_demo_policy(run_dir, encoder, views, 320, 240, 2,
+                                                   args.has("real-robot-policy") ? "vqbet-real-robot" : "vqbet-demo",
+                                                   args.has("real-robot-policy"));
       random = true;
     }
     policy = std::filesystem::absolute(policy).string();

@@ -18,7 +18,7 @@ std::string write_demo_encoder(const std::string& dir, unsigned seed) {
 }
 
 std::string write_demo_policy(const std::string& dir, const std::string& encoder_dir, int views, int cam_w, int cam_h,
-                              unsigned seed, const std::string& name) {
+                              unsigned seed, const std::string& name, bool real_robot) {
   const models::Dinov2Config enc = models::Dinov2Config::load(encoder_dir);
   const std::string pp_json = encoder_dir + "/preprocessor_config.json";
   const vision::PreprocessConfig pc = std::filesystem::exists(pp_json) ? vision::PreprocessConfig::from_hf(pp_json)
@@ -52,6 +52,12 @@ std::string write_demo_policy(const std::string& dir, const std::string& encoder
   c.vqbet.bin_hidden = {256, 256};
   c.vqbet.offset_hidden = {256, 256};
   c.vqbet.decoder_hidden = {128, 128};
+  if (real_robot) {
+    const models::PolicyConfig rr = models::vqbet_real_robot_config();
+    c.trunk = rr.trunk;
+    c.vqbet = rr.vqbet;
+    c.trunk.max_positions = c.obs.frames * c.obs.tokens_per_frame();
+  }
   const std::string out = dir + "/" + name;
   models::write_random_policy(out, c, seed);
   return out;

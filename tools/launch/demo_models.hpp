@@ -20,8 +20,10 @@ std::string write_demo_encoder(const std::string& dir, unsigned seed = 1);
 /// (its token width and patch grid for `views` cameras of `cam_w` x `cam_h`
 /// after its preprocessing), end-effector delta actions scaled to a few
 /// millimetres per step, and returns its folder (`<dir>/vqbet-demo`).
+/// `real_robot`: the paper's real-robot trunk and head instead of the light
+/// demo ones (d 384, 8 layers, 8 heads, VQ-BeT 2 x 16 codes, latent 512).
 std::string write_demo_policy(const std::string& dir, const std::string& encoder_dir, int views, int cam_w, int cam_h,
-                              unsigned seed = 2, const std::string& name = "vqbet-demo");
+                              unsigned seed = 2, const std::string& name = "vqbet-demo", bool real_robot = false);
 
 struct LoopbackOptions {
   std::string encoder_dir, policy_dir;  ///< absolute paths
