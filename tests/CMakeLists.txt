@@ -51,6 +51,7 @@ set_tests_properties(FeaturesStream.TwoMegabytesAt30HzZeroLoss Events.DeadlineMi
   Demo.LoopbackDemoRunsThePipelineEndToEnd Pipeline.KilledEncoderMakesTheBridgeHoldAndARestartResumes
   Pipeline.HotSwapToAnUnregisteredEncoderHoldsAndSwappingBackResumes Pipeline.KilledPolicyMakesTheBridgeHoldAndARestartResumes
   Pipeline.HotSwapToARegisteredEncoderSwitchesThePolicyWithoutARestart Pipeline.RoguePublisherIsCountedAndChangesNothing
+  MultiHost.NamespacesLinkDownHoldsLinkUpResumes
   PROPERTIES RUN_SERIAL TRUE)
 
 # The converters of official checkpoints (Python + torch), against an

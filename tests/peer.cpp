@@ -115,7 +115,12 @@ int features_stream(pp::dds::Participant& p, const pp::Args& args) {
   sizes.token_dim = static_cast<uint16_t>(args.get_int("dim", 512));
   sizes.cls_and_pooled = false;
   pp::msgs::Synthetic synth("peer", "cell0", sizes);
-  pp::dds::Writer<pp_msg_PatchFeatures> w(p);
+  // A 16-deep history on both sides: the transport is what is tested; with
+  // the profile's keep-last 1 a reader descheduled for one period would
+  // (by design) only see the newest sample.
+  pp::dds::QosSpec q = pp::dds::profile("features");
+  q.depth = 16;
+  pp::dds::Writer<pp_msg_PatchFeatures> w(p, q);
   if (!w.wait_for_readers(1, kMatchTimeout)) return 3;
   const double rate = args.get_double("rate", 30);
   const int n = static_cast<int>(args.get_double("duration-s", 10) * rate);

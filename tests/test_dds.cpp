@@ -147,7 +147,9 @@ TEST(FeaturesStream, TwoMegabytesAt30HzZeroLoss) {
   Participant p(opts);
   pp::dds::EndpointOptions eo;
   eo.max_sample_bytes = 4u << 20;
-  Reader<pp_msg_PatchFeatures> r(p, eo);
+  pp::dds::QosSpec q = pp::dds::profile("features");
+  q.depth = 16;  // as the peer's writer: a reader descheduled for a period must not overwrite
+  Reader<pp_msg_PatchFeatures> r(p, q, eo);
   WaitSet ws(p);
   pp::msgs::SyntheticSizes sizes;
   sizes.views = 4;

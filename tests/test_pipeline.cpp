@@ -12,6 +12,9 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <fstream>
+#include <functional>
+#include <unistd.h>
 
 #include "demo_models.hpp"
 #include "deployment.pb.h"
@@ -259,6 +262,109 @@ TEST(Pipeline, RoguePublisherIsCountedAndChangesNothing) {
   EXPECT_EQ(m.counter("franka_bridge", "robot_faults"), 0u);
   const auto codes = p.launcher->stop();
   for (const auto& [name, code] : codes) EXPECT_EQ(code, 0) << name << p.where();
+}
+
+// Three "hosts" as Linux network namespaces on one bridge (GPU host:
+// encoder + policy; real-time box: bridge; camera host: the test's
+// monitor, in the root namespace), Cyclone with unicast peers: the robot
+// moves across hosts, holds when the real-time box's link goes down and
+// resumes when it comes back. Needs root (CI runs as root); says so and
+// skips otherwise.
+TEST(MultiHost, NamespacesLinkDownHoldsLinkUpResumes) {
+  const std::string ip = std::filesystem::exists("/usr/sbin/ip") ? "/usr/sbin/ip" : "ip";
+  std::string out;
+  if (geteuid() != 0) GTEST_SKIP() << "needs root to create network namespaces (CI runs as root)";
+  const std::string tag = std::to_string(getpid() % 100000);
+  const std::string ns_gpu = "ppg" + tag, ns_rt = "ppr" + tag, br = "ppb" + tag;
+  const int subnet = static_cast<int>(getpid() % 200) + 20;
+  const std::string net = "10.77." + std::to_string(subnet) + ".";
+  auto sh = [&](const std::string& cmd) { return pp::test::run_command(cmd, &out); };
+  if (sh(ip + " netns add " + ns_gpu) != 0) GTEST_SKIP() << "cannot create network namespaces here: " << out;
+  struct Cleanup {
+    std::function<void()> fn;
+    ~Cleanup() { fn(); }
+  } cleanup{[&] {
+    std::string o;
+    pp::test::run_command(ip + " netns del " + ns_gpu + "; " + ip + " netns del " + ns_rt + "; " + ip + " link del " +
+                              br + "; " + ip + " link del " + ns_gpu + "v; " + ip + " link del " + ns_rt + "v",
+                          &o);
+  }};
+  ASSERT_EQ(sh(ip + " netns add " + ns_rt), 0) << out;
+  ASSERT_EQ(sh(ip + " link add " + br + " type bridge && " + ip + " addr add " + net + "254/24 dev " + br + " && " + ip +
+               " link set " + br + " up"),
+            0)
+      << out;
+  int host = 1;
+  for (const std::string& ns : {ns_gpu, ns_rt}) {
+    const std::string v = ns + "v", vp = ns + "p", addr = net + std::to_string(host++);
+    ASSERT_EQ(sh(ip + " link add " + v + " type veth peer name " + vp + " && " + ip + " link set " + vp + " netns " + ns +
+                 " && " + ip + " link set " + v + " master " + br + " up && " + ip + " netns exec " + ns + " " + ip +
+                 " addr add " + addr + "/24 dev " + vp + " && " + ip + " netns exec " + ns + " " + ip + " link set " + vp +
+                 " up && " + ip + " netns exec " + ns + " " + ip + " link set lo up"),
+              0)
+        << out;
+  }
+  const std::string dir = pp::test::temp_dir();
+  auto cyclone = [&](const std::string& name, const std::string& iface) {
+    const std::string path = dir + "/" + name + ".xml";
+    std::ofstream(path) << "<CycloneDDS xmlns=\"https://cdds.io/config\"><Domain id=\"any\"><General><Interfaces>"
+                        << "<NetworkInterface name=\"" << iface << "\"/></Interfaces><AllowMulticast>false</AllowMulticast>"
+                        << "<MaxMessageSize>65500B</MaxMessageSize></General><Discovery><ParticipantIndex>auto"
+                        << "</ParticipantIndex><MaxAutoParticipantIndex>30</MaxAutoParticipantIndex><Peers>"
+                        << "<Peer address=\"" << net << "1\"/><Peer address=\"" << net << "2\"/><Peer address=\"" << net
+                        << "254\"/></Peers><LeaseDuration>2s</LeaseDuration></Discovery><Internal>"
+                        << "<SocketReceiveBufferSize min=\"default\" max=\"16MB\"/></Internal></Domain></CycloneDDS>\n";
+    return path;
+  };
+  const std::string x_gpu = cyclone("gpu", ns_gpu + "p"), x_rt = cyclone("rt", ns_rt + "p"), x_root = cyclone("root", br);
+  pp::launch::LoopbackOptions lo;
+  lo.encoder_dir = golden("dinov2_tiny_reg4");
+  lo.policy_dir = pp::launch::write_demo_policy(dir, lo.encoder_dir, 1, 320, 240);
+  lo.rate_hz = 10;
+  lo.domain_id = pp::test::isolated().domain_id;
+  lo.partition = "multihost-" + tag;
+  lo.chunk_deadline_ms = 600;
+  lo.chunk_lease_ms = 1000;
+  const std::string file = pp::launch::write_loopback_deployment(dir, lo);
+  pp::config::Deployment dep;
+  pp::config::load(file, {}, dep);
+  for (auto& s : *dep.mutable_services()) {
+    const bool rt = s.kind() == pp::config::DeployedService::FRANKA_BRIDGE;
+    s.set_host(rt ? "rt-box" : "gpu-host");
+    s.clear_prefix();
+    for (const std::string& w : {ip, std::string("netns"), std::string("exec"), rt ? ns_rt : ns_gpu}) s.add_prefix(w);
+    s.add_set("dds.cyclone_config=" + (rt ? x_rt : x_gpu));
+  }
+  dep.set_cyclone_config(x_root);
+  pp::launch::Launcher gpu(dep, file, "gpu-host", dir + "/gpu", pp::launch::built_binaries());
+  pp::launch::Launcher rt(dep, file, "rt-box", dir + "/rt", pp::launch::built_binaries());
+  pp::dds::Participant part(gpu.dds_options("monitor"));
+  pp::launch::Monitor m(part);
+  rt.start();
+  gpu.start();
+  auto until = [&](const std::function<bool()>& done, double s) {
+    const int64_t end = pp::mono_ns() + static_cast<int64_t>(s * 1e9);
+    while (!done()) {
+      if (pp::mono_ns() > end) return false;
+      m.poll(50 * pp::kNsPerMs);
+    }
+    return true;
+  };
+  ASSERT_TRUE(until([&] { return m.executed_chunks() >= 3 && m.robot_mode() == pp_msg_CONTROL_MODE_TRAJECTORY; }, 60))
+      << "no chunks executed across the namespaces (logs in " << dir << ")";
+  const uint64_t holds = m.counter("franka_bridge", "deadline_missed") + m.counter("franka_bridge", "trajectory_ends");
+  // The real-time box's link goes down: no chunks reach it; it must hold.
+  ASSERT_EQ(sh(ip + " link set " + ns_rt + "v down"), 0) << out;
+  until([] { return false; }, 3.0);
+  ASSERT_EQ(sh(ip + " link set " + ns_rt + "v up"), 0) << out;
+  const uint64_t executed = m.executed_chunks();
+  ASSERT_TRUE(until([&] { return m.executed_chunks() >= executed + 3; }, 40)) << "no resume after link up (logs " << dir << ")";
+  EXPECT_GT(m.counter("franka_bridge", "deadline_missed") + m.counter("franka_bridge", "trajectory_ends"), holds)
+      << "the bridge did not hold while its link was down";
+  EXPECT_EQ(m.counter("franka_bridge", "safety_violations"), 0u);
+  for (auto* l : {&gpu, &rt}) {
+    for (const auto& [name, code] : l->stop()) EXPECT_EQ(code, 0) << name << " (logs in " << dir << ")";
+  }
 }
 
 }  // namespace

@@ -21,6 +21,8 @@ PACKAGES=(
   googletest libgtest-dev
   # the converters of official checkpoints and their test (torch reads .pt files)
   python3-torch python3-numpy
+  # the multi-host test (network namespaces) and the real-time test (setpriv)
+  iproute2 util-linux
 )
 
 missing=()

@@ -43,7 +43,8 @@ dds::ParticipantOptions Launcher::dds_options(const std::string& role) const {
 }
 
 void Launcher::start_one(const config::DeployedService& s) {
-  std::vector<std::string> argv{bin_.of(s.kind()), "--config", s.config()};
+  std::vector<std::string> argv(s.prefix().begin(), s.prefix().end());
+  argv.insert(argv.end(), {bin_.of(s.kind()), "--config", s.config()});
   argv.push_back("--set");
   argv.push_back("dds.domain_id=" + std::to_string(dep_.domain_id()));
   argv.push_back("--set");
