@@ -352,6 +352,16 @@ TEST(MultiHost, NamespacesLinkDownHoldsLinkUpResumes) {
   };
   ASSERT_TRUE(until([&] { return m.executed_chunks() >= 3 && m.robot_mode() == pp_msg_CONTROL_MODE_TRAJECTORY; }, 60))
       << "no chunks executed across the namespaces (logs in " << dir << ")";
+  // The clock check across the hosts (namespaces share this machine's clock:
+  // the offsets are the delivery latencies, well below 5 ms).
+  {
+    const std::string clock = std::string(PP_TEST_PPCTL) + " --domain " + std::to_string(lo.domain_id) + " --partition " +
+                              lo.partition + " --cyclone " + x_root + " clock --window-s 2 --max-offset-ms 5";
+    ASSERT_EQ(sh(clock), 0) << out;
+    EXPECT_NE(out.find("franka_bridge"), std::string::npos) << out;
+    EXPECT_NE(out.find("camera_encoder"), std::string::npos) << out;
+    std::printf("%s", out.c_str());
+  }
   const uint64_t holds = m.counter("franka_bridge", "deadline_missed") + m.counter("franka_bridge", "trajectory_ends");
   // The real-time box's link goes down: no chunks reach it; it must hold.
   ASSERT_EQ(sh(ip + " link set " + ns_rt + "v down"), 0) << out;

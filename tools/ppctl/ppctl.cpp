@@ -5,10 +5,12 @@
 //   ppctl hz TOPIC             rate, sample size and age per window
 //   ppctl encoder swap --target SERVICE --model DIR   hot-swap a camera-encoder's model
 //   ppctl encoder cancel|report --target SERVICE
+//   ppctl clock [--window-s 5] [--max-offset-ms 5]   clock offset of every publishing host
 //
 // Exit codes: 0 ok, 1 nothing received before --timeout, 2 bad usage.
 
 #include <algorithm>
+#include <cmath>
 #include <atomic>
 #include <cstdio>
 #include <map>
@@ -40,6 +42,10 @@ const char* kUsage =
     "                    host) in the background and switch to it; waits for the outcome\n"
     "                    (--timeout-s, default 120) and prints it; exit 0 switched, 1 failed\n"
     "  encoder cancel    abandon a pending swap; encoder report: print the encoder's status\n"
+    "  clock             per publisher: receive time - publish stamp of its samples (ServiceStatus,\n"
+    "                    RobotState, ActionChunk, PatchFeatures) over --window-s; the minimum is\n"
+    "                    its clock's offset from this host plus the fastest one-way delivery.\n"
+    "                    Exit 1 if any |minimum| exceeds --max-offset-ms (default 5)\n"
     "  --f16             encoder swap: publish f16 features from the new model\n"
     "\n"
     "TOPIC is a topic name (pp/patch_features) or a type name (PatchFeatures).\n"
@@ -195,6 +201,55 @@ int cmd_hz(pp::dds::Participant& participant, const pp::msgs::TopicInfo& info, c
   return n > 0 ? 0 : 1;
 }
 
+// Clock check: for every publisher (header.source_id), receive time minus
+// header.publish_ns. On one host that is the delivery latency; across hosts
+// it adds the sender's clock offset, so min() = offset + fastest delivery
+// (an upper bound of the offset when the sender's clock is ahead, a lower
+// one when it is behind: compare the figures from both hosts for the
+// two-way picture).
+int cmd_clock(pp::dds::Participant& p, const pp::Args& args) {
+  const double window = args.get_double("window-s", 5.0);
+  const double max_offset_ms = args.get_double("max-offset-ms", 5.0);
+  struct Src {
+    std::vector<int64_t> d;
+  };
+  std::map<std::string, Src> by_source;
+  pp::dds::WaitSet ws(p);
+  auto watch = [&](auto& reader) {
+    ws.on_data(reader, [&] {
+      reader.take_each([&](const auto& s, const dds_sample_info_t&) {
+        by_source[s.header.source_id].d.push_back(pp::wall_ns() - s.header.publish_ns);
+      });
+    });
+  };
+  pp::dds::Reader<pp_msg_ServiceStatus> status(p);
+  pp::dds::Reader<pp_msg_RobotState> state(p);
+  pp::dds::Reader<pp_msg_ActionChunk> chunks(p);
+  pp::dds::Reader<pp_msg_PatchFeatures> features(p);
+  watch(status);
+  watch(state);
+  watch(chunks);
+  watch(features);
+  const int64_t end = pp::mono_ns() + static_cast<int64_t>(window * 1e9);
+  while (pp::mono_ns() < end && !g_shutdown.requested()) ws.dispatch(100 * pp::kNsPerMs);
+  if (by_source.empty()) {
+    std::fprintf(stderr, "ppctl clock: nothing received in %.1f s\n", window);
+    return 1;
+  }
+  std::printf("%-32s %8s %12s %12s %12s\n", "publisher", "samples", "min ms", "median ms", "max ms");
+  bool ok = true;
+  for (auto& [src, v] : by_source) {
+    std::sort(v.d.begin(), v.d.end());
+    const double mn = static_cast<double>(v.d.front()) / 1e6, md = static_cast<double>(v.d[v.d.size() / 2]) / 1e6,
+                 mx = static_cast<double>(v.d.back()) / 1e6;
+    const bool bad = std::fabs(mn) > max_offset_ms;
+    ok = ok && !bad;
+    std::printf("%-32s %8zu %12.3f %12.3f %12.3f%s\n", src.c_str(), v.d.size(), mn, md, mx,
+                bad ? "   <- clock offset beyond --max-offset-ms" : "");
+  }
+  return ok ? 0 : 1;
+}
+
 // Sends an EncoderCommand and follows the target's EncoderStatus to the outcome.
 int cmd_encoder(pp::dds::Participant& p, const pp::Args& args) {
   const auto& pos = args.positional();
@@ -269,7 +324,8 @@ int cmd_encoder(pp::dds::Participant& p, const pp::Args& args) {
 int main(int argc, char** argv) {
   try {
     pp::Args args(argc, argv,
-                  {"domain", "partition", "cyclone", "wait-ms", "count", "timeout-s", "window-s", "target", "model"},
+                  {"domain", "partition", "cyclone", "wait-ms", "count", "timeout-s", "window-s", "target", "model",
+                   "max-offset-ms"},
                   {"help", "f16"});
     if (args.has("help") || args.positional().empty()) {
       std::printf("%s%s", kUsage, pp::tools::kDdsFlagsHelp);
@@ -288,8 +344,8 @@ int main(int argc, char** argv) {
                      args.positional()[1].c_str(), pp::msgs::topic_names().c_str());
         return 2;
       }
-    } else if (cmd != "list" && cmd != "encoder") {
-      std::fprintf(stderr, "ppctl: unknown command '%s'; expected list, echo, hz or encoder\n", cmd.c_str());
+    } else if (cmd != "list" && cmd != "encoder" && cmd != "clock") {
+      std::fprintf(stderr, "ppctl: unknown command '%s'; expected list, echo, hz, encoder or clock\n", cmd.c_str());
       return 2;
     }
     // Before any DDS thread exists, so that every thread inherits the mask.
@@ -297,6 +353,7 @@ int main(int argc, char** argv) {
     pp::dds::Participant participant(pp::tools::dds_options(args, "ppctl"));
     if (cmd == "list") return cmd_list(participant, args);
     if (cmd == "encoder") return cmd_encoder(participant, args);
+    if (cmd == "clock") return cmd_clock(participant, args);
     if (cmd == "echo") return cmd_echo(participant, *info, args);
     return cmd_hz(participant, *info, args);
   } catch (const pp::Error& e) {
