@@ -375,8 +375,9 @@ status_period_s: 0.2
   for (const auto& a : pp::test::dds_args(opts)) dds += " '" + a + "'";
   std::string out;
   const std::string swiglu = shared_golden("dinov2_tiny_swiglu");
+  // (a trailing slash: the encoder id is still the folder's name)
   ASSERT_EQ(pp::test::run_command(std::string(PP_TEST_PPCTL) + dds + " encoder swap --target enc_test --model " +
-                                      swiglu + " --timeout-s 60",
+                                      swiglu + "/ --timeout-s 60",
                                   &out),
             0)
       << out;
@@ -391,6 +392,11 @@ status_period_s: 0.2
             1)
       << out;
   EXPECT_NE(out.find("failed; still serving dinov2_tiny_swiglu"), std::string::npos) << out;
+  // Nothing pending: a cancel is answered (rejected) at once.
+  EXPECT_EQ(pp::test::run_command(std::string(PP_TEST_PPCTL) + dds + " encoder cancel --target enc_test --timeout-s 20", &out),
+            1)
+      << out;
+  EXPECT_NE(out.find("nothing to cancel"), std::string::npos) << out;
   const size_t n = seen.size();
   ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return seen.size() >= n + 4 && counters["encoder_swap_failures"] >= 1; },
                                        10 * pp::kNsPerS));

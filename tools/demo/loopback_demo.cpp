@@ -126,5 +126,8 @@ int main(int argc, char** argv) {
   } catch (const pp::Error& e) {
     std::fprintf(stderr, "pp_loopback_demo: %s\n", e.what());
     return 2;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "pp_loopback_demo: %s\n", e.what());
+    return 2;
   }
 }

@@ -99,6 +99,9 @@ void Launcher::signal(const std::string& name, int sig) {
 void Launcher::restart(const std::string& name) {
   auto it = entries_.find(name);
   if (it == entries_.end()) throw Error("launcher: no service '" + name + "' in the deployment");
+  if (it->second.host() != host_) {
+    throw Error("launcher: service '" + name + "' runs on host '" + it->second.host() + "', not '" + host_ + "'");
+  }
   if (auto r = running_.find(name); r != running_.end() && r->second->running()) {
     throw Error("launcher: service '" + name + "' is still running");
   }

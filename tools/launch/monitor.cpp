@@ -155,6 +155,7 @@ std::string Monitor::line(double t_s) {
 
 std::string Monitor::summary(double duration_s) const {
   const Impl& m = *impl_;
+  if (!(duration_s > 0)) duration_s = 1e-9;
   std::string out;
   char buf[256];
   std::snprintf(buf, sizeof buf, "\nrates over %.1f s: PatchFeatures %.1f Hz, ActionChunk %.1f Hz, RobotState %.1f Hz\n",

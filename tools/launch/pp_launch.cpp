@@ -48,5 +48,8 @@ int main(int argc, char** argv) {
   } catch (const pp::Error& e) {
     std::fprintf(stderr, "pp_launch: %s\n", e.what());
     return 2;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "pp_launch: %s\n", e.what());
+    return 2;
   }
 }

@@ -47,6 +47,13 @@ inline RunResult watch(Launcher& launcher, Monitor& monitor, double duration_s, 
   }
   r.seconds = static_cast<double>(mono_ns() - t0) / 1e9;
   for (int i = 0; i < 5; ++i) monitor.poll(50 * kNsPerMs);  // the last status samples
+  if (!r.crashed) {  // one that exited in the last second
+    for (const auto& g : launcher.exited()) {
+      r.crashed = true;
+      r.crashed_names += (r.crashed_names.empty() ? "" : ", ") + g;
+    }
+    if (r.crashed) std::fprintf(stderr, "service(s) exited early: %s\n", r.crashed_names.c_str());
+  }
   for (const auto& [name, code] : launcher.stop()) {
     if (code != 0) {
       r.clean_exit = false;

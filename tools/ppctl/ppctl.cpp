@@ -215,9 +215,13 @@ int cmd_clock(pp::dds::Participant& p, const pp::Args& args) {
   };
   std::map<std::string, Src> by_source;
   pp::dds::WaitSet ws(p);
+  const int64_t started = pp::wall_ns();
   auto watch = [&](auto& reader) {
     ws.on_data(reader, [&] {
       reader.take_each([&](const auto& s, const dds_sample_info_t&) {
+        // Samples kept for late joiners (transient-local status) are old
+        // by design: only samples published after we started count.
+        if (s.header.publish_ns < started - 100 * pp::kNsPerMs) return;
         by_source[s.header.source_id].d.push_back(pp::wall_ns() - s.header.publish_ns);
       });
     });
@@ -299,9 +303,13 @@ int cmd_encoder(pp::dds::Participant& p, const pp::Args& args) {
       if (verb == "report") rc = 0;
       if (!ours) return;
       if (s.last_result == pp_msg_COMMAND_RESULT_SUCCEEDED) {
-        std::printf("switched after %.0f ms (load %.0f ms, warm-up %.0f ms)\n",
-                    static_cast<double>(pp::mono_ns() - t0) / 1e6, static_cast<double>(s.load_ns) / 1e6,
-                    static_cast<double>(s.warm_ns) / 1e6);
+        if (verb == "swap") {
+          std::printf("switched after %.0f ms (load %.0f ms, warm-up %.0f ms)\n",
+                      static_cast<double>(pp::mono_ns() - t0) / 1e6, static_cast<double>(s.load_ns) / 1e6,
+                      static_cast<double>(s.warm_ns) / 1e6);
+        } else {
+          std::printf("%s done\n", verb.c_str());
+        }
         rc = 0;
       } else if (s.last_result == pp_msg_COMMAND_RESULT_FAILED || s.last_result == pp_msg_COMMAND_RESULT_REJECTED) {
         rc = 1;

@@ -5,7 +5,9 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <functional>
 #include <mutex>
+#include <system_error>
 #include <thread>
 
 #include "pp/camera_encoder/camera.hpp"
@@ -45,10 +47,23 @@ namespace {
 
 // Loads `enc` for the configured cameras and warms it with one forward
 // pass. Throws pp::Error / ConfigError naming what is wrong.
+// The encoder id: the model folder's name (trailing separators ignored).
+std::string encoder_id_of(const std::string& model_dir) {
+  std::filesystem::path p(model_dir);
+  while (p.has_parent_path() && p.filename().empty()) p = p.parent_path();
+  return p.filename().string();
+}
+
 std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& enc, const config::CameraEncoderConfig& cfg,
-                                            pp_msg_TensorDtype dtype) {
+                                            pp_msg_TensorDtype dtype, const std::function<bool()>& keep_going = {},
+                                            const std::function<void()>& on_warming = {}) {
   auto e = std::make_unique<LoadedEncoder>();
   const int64_t t_load = mono_ns();
+  e->encoder_id = encoder_id_of(enc.model_dir());
+  if (e->encoder_id.empty() || e->encoder_id.size() > pp_msg_MAX_ID_LEN) {
+    throw ConfigError("encoder.model_dir: the folder name is the encoder id and must be 1..63 characters, got \"" +
+                      e->encoder_id + "\" (" + enc.model_dir() + ")");
+  }
   if (enc.backend() != "cpu") {
     throw ConfigError("encoder.backend: expected \"cpu\" (the CUDA backend is a later issue), got \"" + enc.backend() +
                       "\"");
@@ -118,11 +133,6 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& enc, cons
     e->fingerprint = hash64(parts, sizeof(parts));
   }
   e->model_dir = enc.model_dir();
-  e->encoder_id = std::filesystem::path(enc.model_dir()).filename().string();
-  if (e->encoder_id.empty() || e->encoder_id.size() > pp_msg_MAX_ID_LEN) {
-    throw ConfigError("encoder.model_dir: the folder name is the encoder id and must be 1..63 characters, got \"" +
-                      e->encoder_id + "\"");
-  }
   e->dtype = dtype;
   // Buffers for the worst case (all views), once.
   const size_t V = static_cast<size_t>(cfg.cameras_size());
@@ -134,6 +144,8 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& enc, cons
   e->cls.resize(V * static_cast<size_t>(D) * es);
   e->pooled.resize(V * static_cast<size_t>(D) * es);
   e->load_ns = mono_ns() - t_load;
+  if (keep_going && !keep_going()) throw Error("cancelled");
+  if (on_warming) on_warming();
   // Warm-up: one forward pass of the full batch (page faults, scratch).
   const int64_t t_warm = mono_ns();
   e->model->forward(e->pixels.data(), static_cast<int64_t>(V), e->image_h, e->image_w);
@@ -165,8 +177,10 @@ struct EncoderService::Impl {
   std::mutex swap_mutex;                 // guards next, swap_error, pending_* (never held while encoding)
   std::unique_ptr<LoadedEncoder> next;   // loaded and warmed, waiting for the switch
   std::string swap_error;
-  bool loading = false, cancelled = false;
+  bool loading = false, warming = false, cancelled = false;
   std::string pending_dir, pending_id;
+  uint64_t failed_command = 0;
+  std::string failed_dir;
   uint64_t pending_command = 0, last_command = 0;
   pp_msg_CommandResult last_result = pp_msg_COMMAND_RESULT_NONE;
   std::string last_message;
@@ -232,13 +246,13 @@ void EncoderService::Impl::publish_encoder_status() {
   msgs::set_header(st.header, cfg.identity().service_id(), ++status_seq, wall_ns());
   msgs::set_string(st.service_id, cfg.identity().service_id());
   std::lock_guard<std::mutex> lock(swap_mutex);
-  st.state = loading ? (next ? pp_msg_ENCODER_STATE_WARMING : pp_msg_ENCODER_STATE_LOADING)
+  st.state = loading && !cancelled ? (warming ? pp_msg_ENCODER_STATE_WARMING : pp_msg_ENCODER_STATE_LOADING)
              : last_result == pp_msg_COMMAND_RESULT_FAILED ? pp_msg_ENCODER_STATE_FAILED
                                                           : pp_msg_ENCODER_STATE_SERVING;
   msgs::set_string(st.encoder_id, enc->encoder_id);
   st.encoder_fingerprint = enc->fingerprint;
   msgs::set_string(st.model_dir, enc->model_dir.substr(0, 1023));
-  msgs::set_string(st.pending_encoder_id, loading ? pending_id : std::string());
+  msgs::set_string(st.pending_encoder_id, loading && !cancelled ? pending_id : std::string());
   st.last_command_id = last_command;
   st.last_result = last_result;
   msgs::set_string(st.message, last_message.substr(0, 1023));
@@ -250,24 +264,40 @@ void EncoderService::Impl::publish_encoder_status() {
 
 void EncoderService::Impl::on_command(const pp_msg_EncoderCommand& c) {
   if (cfg.identity().service_id() != c.target_service_id) return;
+  maybe_switch();  // a finished load (or failure) is reported before a new command is taken
+  std::unique_ptr<LoadedEncoder> dropped;  // freed outside the lock
   std::unique_lock<std::mutex> lock(swap_mutex);
   switch (c.kind) {
     case pp_msg_ENCODER_COMMAND_REPORT:
       break;
     case pp_msg_ENCODER_COMMAND_CANCEL:
-      if (loading) {
+      last_command = c.command_id;
+      if (loading && !cancelled) {
         cancelled = true;
-        last_command = c.command_id;
+        if (next) {  // loaded but not switched yet: drop it now
+          dropped = std::move(next);
+          loading = false;
+        }
         last_result = pp_msg_COMMAND_RESULT_SUCCEEDED;
-        last_message = "swap to " + pending_id + " cancelled";
+        last_message = "swap to " + pending_id + " cancelled; serving " + enc->encoder_id;
+      } else {
+        last_result = pp_msg_COMMAND_RESULT_REJECTED;
+        last_message = "nothing to cancel";
       }
       break;
     case pp_msg_ENCODER_COMMAND_SWAP: {
       last_command = c.command_id;
       if (loading) {
         last_result = pp_msg_COMMAND_RESULT_REJECTED;
-        last_message = "a swap to " + pending_id + " is in progress (cancel it first)";
+        last_message = cancelled ? "the cancelled load of " + pending_id + " is still finishing; try again"
+                                 : "a swap to " + pending_id + " is in progress (cancel it first)";
         spdlog::warn("encoder command {}: {}", c.command_id, last_message);
+        break;
+      }
+      const std::string id = encoder_id_of(c.model_dir);
+      if (id.empty() || id.size() > pp_msg_MAX_ID_LEN) {
+        last_result = pp_msg_COMMAND_RESULT_REJECTED;
+        last_message = "model_dir \"" + std::string(c.model_dir) + "\": its folder name (the encoder id) must be 1..63 characters";
         break;
       }
       config::EncoderSpec spec = cfg.encoder();
@@ -275,38 +305,61 @@ void EncoderService::Impl::on_command(const pp_msg_EncoderCommand& c) {
       const pp_msg_TensorDtype dtype = c.output_dtype == pp_msg_TENSOR_DTYPE_F16 ? pp_msg_TENSOR_DTYPE_F16
                                                                                  : pp_msg_TENSOR_DTYPE_F32;
       loading = true;
+      warming = false;
       cancelled = false;
       pending_dir = c.model_dir;
-      pending_id = std::filesystem::path(pending_dir).filename().string();
+      pending_id = id;
       pending_command = c.command_id;
       last_result = pp_msg_COMMAND_RESULT_ACCEPTED;
       last_message = "loading " + pending_dir;
       spdlog::info("encoder command {}: swap to {} (loading in the background)", c.command_id, pending_dir);
       if (loader.joinable()) loader.join();  // the previous loader has finished (loading was false)
-      loader = std::thread([this, spec, dtype] {
-        std::unique_ptr<LoadedEncoder> e;
-        std::string error;
-        try {
-          e = load_encoder(spec, cfg, dtype);
-        } catch (const std::exception& ex) {
-          error = ex.what();
-        }
-        std::lock_guard<std::mutex> l(swap_mutex);
-        if (cancelled) {
-          loading = false;
-          return;
-        }
-        if (!e) {
-          loading = false;
-          swap_error = error.empty() ? "unknown error" : error;
-          return;
-        }
-        next = std::move(e);  // switched by the encode loop at the next frame boundary
-      });
+      const uint64_t command = c.command_id;
+      const std::string dir = pending_dir;
+      try {
+        loader = std::thread([this, spec, dtype, command, dir] {
+          std::unique_ptr<LoadedEncoder> e;
+          std::string error;
+          try {
+            e = load_encoder(
+                spec, cfg, dtype,
+                [this] {
+                  std::lock_guard<std::mutex> l(swap_mutex);
+                  return !cancelled && !stop.load();
+                },
+                [this] {
+                  std::lock_guard<std::mutex> l(swap_mutex);
+                  warming = true;
+                });
+          } catch (const std::exception& ex) {
+            error = ex.what();
+          }
+          std::unique_ptr<LoadedEncoder> unused;
+          std::lock_guard<std::mutex> l(swap_mutex);
+          if (cancelled || stop.load()) {
+            loading = false;
+            unused = std::move(e);
+            return;
+          }
+          if (!e) {
+            loading = false;
+            swap_error = error.empty() ? "unknown error" : error;
+            failed_command = command;
+            failed_dir = dir;
+            return;
+          }
+          next = std::move(e);  // switched by the encode loop at the next frame boundary
+        });
+      } catch (const std::system_error& e) {
+        loading = false;
+        last_result = pp_msg_COMMAND_RESULT_FAILED;
+        last_message = std::string("cannot start the loader thread: ") + e.what();
+      }
       break;
     }
   }
   lock.unlock();
+  dropped.reset();
   publish_encoder_status();
 }
 
@@ -316,14 +369,17 @@ void EncoderService::Impl::maybe_switch() {
     std::lock_guard<std::mutex> lock(swap_mutex);
     if (!swap_error.empty()) {
       ++swap_failures;
+      last_command = failed_command;
       last_result = pp_msg_COMMAND_RESULT_FAILED;
-      last_message = "swap to " + pending_dir + " failed; still serving " + enc->encoder_id + ": " + swap_error;
+      last_message = "swap to " + failed_dir + " failed; still serving " + enc->encoder_id + ": " + swap_error;
       spdlog::error("{}", last_message);
       swap_error.clear();
     } else if (next) {
       old = std::move(enc);
       enc = std::move(next);
       loading = false;
+      warming = false;
+      last_command = pending_command;
       ++swaps;
       switched_ns = wall_ns();
       last_load_ns = enc->load_ns;
