@@ -26,4 +26,10 @@ int run_command(const std::string& cmd, std::string* output) {
   return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
 }
 
+int ppctl(const pp::dds::ParticipantOptions& o, const std::string& args, std::string* output) {
+  std::string cmd = ppctl_path();
+  for (const auto& a : dds_args(o)) cmd += " '" + a + "'";
+  return run_command(cmd + " " + args, output);
+}
+
 }  // namespace pp::test

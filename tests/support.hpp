@@ -62,6 +62,10 @@ inline std::string error_of(const std::function<void()>& fn) {
   return "(no error)";
 }
 
+/// Runs `ppctl` on the DDS domain and partition of `o` with `args` (shell
+/// words); returns its exit code, its output into *output.
+int ppctl(const pp::dds::ParticipantOptions& o, const std::string& args, std::string* output);
+
 /// A fresh temporary folder (removed by the caller if it wants).
 std::string temp_dir();
 

@@ -371,12 +371,10 @@ status_period_s: 0.2
   });
   pp::ChildProcess svc({PP_TEST_CAMERA_ENCODER, "--config", cfg}, dir + "/log.txt");
   ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return seen.size() >= 5; }, 30 * pp::kNsPerS));
-  std::string dds;
-  for (const auto& a : pp::test::dds_args(opts)) dds += " '" + a + "'";
   std::string out;
   const std::string swiglu = shared_golden("dinov2_tiny_swiglu");
   // (a trailing slash: the encoder id is still the folder's name)
-  ASSERT_EQ(pp::test::run_command(std::string(PP_TEST_PPCTL) + dds + " encoder swap --target enc_test --model " +
+  ASSERT_EQ(pp::test::ppctl(opts, "encoder swap --target enc_test --model " +
                                       swiglu + "/ --timeout-s 60",
                                   &out),
             0)
@@ -386,14 +384,14 @@ status_period_s: 0.2
       ws, [&] { return !seen.empty() && seen.back().encoder == "dinov2_tiny_swiglu" && seen.size() >= 8; },
       10 * pp::kNsPerS));
   // A swap that cannot load: reported as failed, the current model keeps serving.
-  ASSERT_EQ(pp::test::run_command(std::string(PP_TEST_PPCTL) + dds + " encoder swap --target enc_test --model " + dir +
+  ASSERT_EQ(pp::test::ppctl(opts, "encoder swap --target enc_test --model " + dir +
                                       "/no-such-model --timeout-s 30",
                                   &out),
             1)
       << out;
   EXPECT_NE(out.find("failed; still serving dinov2_tiny_swiglu"), std::string::npos) << out;
   // Nothing pending: a cancel is answered (rejected) at once.
-  EXPECT_EQ(pp::test::run_command(std::string(PP_TEST_PPCTL) + dds + " encoder cancel --target enc_test --timeout-s 20", &out),
+  EXPECT_EQ(pp::test::ppctl(opts, "encoder cancel --target enc_test --timeout-s 20", &out),
             1)
       << out;
   EXPECT_NE(out.find("nothing to cancel"), std::string::npos) << out;

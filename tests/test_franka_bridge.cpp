@@ -63,6 +63,13 @@ Plan constant_plan(const Joints& q, int64_t t0, int64_t dt, int steps, int64_t r
   return p;
 }
 
+// 4 s moving joint 1 away from q0 (0.02 rad per 100 ms step).
+void submit_long_motion(Controller& c, const Joints& q0) {
+  Plan p = constant_plan(q0, kT0, 100 * kMs, 40, kT0, 1);
+  for (int k = 0; k < 40; ++k) p.q[static_cast<size_t>(k)][0] = q0[0] + 0.02 * k;
+  c.submit(p);
+}
+
 Joints offset(const Joints& q, double d) {
   Joints o = q;
   for (auto& v : o) v += d;
@@ -389,9 +396,7 @@ TEST(Watchdog, EmergencyStopHoldRequestsAndReflexRecovery) {
   Controller c(cc, sim.read());
   const Joints q0 = sim.read().q;
   // A long chunk moving away; e-stop in the middle: decelerate, hold, ignore chunks.
-  Plan p = constant_plan(q0, kT0, 100 * kMs, 40, kT0, 1);
-  for (int k = 0; k < 40; ++k) p.q[static_cast<size_t>(k)][0] = q0[0] + 0.02 * k;
-  c.submit(p);
+  submit_long_motion(c, q0);
   cycles(c, sim, 500);
   EXPECT_EQ(c.mode(), BridgeMode::kTrajectory);
   c.set_estop(true);
@@ -615,10 +620,7 @@ TEST(Watchdog, EmergencyStopPulseBetweenCyclesStillStops) {
   SimFranka sim(stepped());
   ControllerConfig cc;
   Controller c(cc, sim.read());
-  const Joints q0 = sim.read().q;
-  Plan p = constant_plan(q0, kT0, 100 * kMs, 40, kT0, 1);
-  for (int k = 0; k < 40; ++k) p.q[static_cast<size_t>(k)][0] = q0[0] + 0.02 * k;
-  c.submit(p);
+  submit_long_motion(c, sim.read().q);
   cycles(c, sim, 300);
   ASSERT_EQ(c.mode(), BridgeMode::kTrajectory);
   c.set_estop(true);

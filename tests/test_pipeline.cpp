@@ -121,11 +121,9 @@ TEST(Pipeline, HotSwapToAnUnregisteredEncoderHoldsAndSwappingBackResumes) {
   Pipeline p(opts);
   auto& m = *p.monitor;
   ASSERT_TRUE(p.until([&] { return m.executed_chunks() >= 3; }, 40)) << p.where();
-  std::string dds;
-  for (const auto& a : pp::test::dds_args(opts)) dds += " '" + a + "'";
   std::string out;
   // dinov2_tiny_swiglu: no policy is registered for it.
-  ASSERT_EQ(pp::test::run_command(std::string(PP_TEST_PPCTL) + dds + " encoder swap --target camera_encoder --model " +
+  ASSERT_EQ(pp::test::ppctl(opts, "encoder swap --target camera_encoder --model " +
                                       golden("dinov2_tiny_swiglu") + " --timeout-s 60",
                                   &out),
             0)
@@ -137,7 +135,7 @@ TEST(Pipeline, HotSwapToAnUnregisteredEncoderHoldsAndSwappingBackResumes) {
   p.until([] { return false; }, 1.0);
   EXPECT_EQ(m.chunks(), chunks) << "chunks computed from an unregistered encoder";
   // Back to the registered encoder: chunks and motion resume.
-  ASSERT_EQ(pp::test::run_command(std::string(PP_TEST_PPCTL) + dds + " encoder swap --target camera_encoder --model " +
+  ASSERT_EQ(pp::test::ppctl(opts, "encoder swap --target camera_encoder --model " +
                                       golden("dinov2_tiny_reg4") + " --timeout-s 60",
                                   &out),
             0)
@@ -172,11 +170,9 @@ TEST(Pipeline, HotSwapToARegisteredEncoderSwitchesThePolicyWithoutARestart) {
   Pipeline p(opts, true);
   auto& m = *p.monitor;
   ASSERT_TRUE(p.until([&] { return m.executed_chunks() >= 3; }, 40)) << p.where();
-  std::string dds;
-  for (const auto& a : pp::test::dds_args(opts)) dds += " '" + a + "'";
   std::string out;
   const int64_t t0 = pp::mono_ns();
-  ASSERT_EQ(pp::test::run_command(std::string(PP_TEST_PPCTL) + dds + " encoder swap --target camera_encoder --model " +
+  ASSERT_EQ(pp::test::ppctl(opts, "encoder swap --target camera_encoder --model " +
                                       golden("dinov2_tiny_swiglu") + " --timeout-s 60",
                                   &out),
             0)

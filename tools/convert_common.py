@@ -206,6 +206,21 @@ def policy_id_for(out_dir, kind):
     return (pid or kind)[:63]
 
 
+def config_header(policy_id, encoder_id, encoder_fingerprint):
+    """The identity part of our config.json; checks the fingerprint's syntax."""
+    try:
+        int(str(encoder_fingerprint), 0)
+    except ValueError:
+        raise ConvertError(f"--encoder-fingerprint: expected a decimal or 0x-hex number, got {encoder_fingerprint!r}") \
+            from None
+    return {
+        "format": "patch_policy",
+        "format_version": 1,
+        "policy_id": policy_id,
+        "encoder": {"id": encoder_id, "fingerprint": str(encoder_fingerprint)},
+    }
+
+
 def save_checkpoint(cfg, state, out_dir):
     """Builds the reference Policy from cfg, loads the converted tensors
     strictly (names and shapes), and writes config.json + model.safetensors."""

@@ -29,7 +29,7 @@ import sys
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from convert_common import (ConvertError, StateDict, is_mapping, load_torch_file, policy_id_for,  # noqa: E402
+from convert_common import (ConvertError, StateDict, config_header, is_mapping, load_torch_file, policy_id_for,  # noqa: E402
                             run_main, save_checkpoint, shape_str)
 
 NORM = "normalizer.params_dict."
@@ -359,16 +359,8 @@ def convert(src, *, n_head=None, n_action_steps=None, n_obs_steps=None, action_s
     st["trunk.pos_embed"] = cpos[0, 1:].clone()
     st["head.time_pos_emb"] = cpos[0, 0].clone()
 
-    try:
-        int(str(encoder_fingerprint), 0)
-    except ValueError:
-        raise ConvertError(f"--encoder-fingerprint: expected a decimal or 0x-hex number, got {encoder_fingerprint!r}") \
-            from None
     cfg_out = {
-        "format": "patch_policy",
-        "format_version": 1,
-        "policy_id": policy_id,
-        "encoder": {"id": encoder_id, "fingerprint": str(encoder_fingerprint)},
+        **config_header(policy_id, encoder_id, encoder_fingerprint),
         "observation": {"frames": n_obs, "views": 1, "tokens": "cls", "token_dim": cond_dim, "goal": "none",
                         "goal_dim": 0, "proprio_dim": 0},
         "action": {"dim": a, "chunk": n_action_steps, "dt": float(dt), "space": action_space,

@@ -24,7 +24,7 @@ import sys
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from convert_common import (ConvertError, StateDict, is_mapping, load_torch_file, policy_id_for,  # noqa: E402
+from convert_common import (ConvertError, StateDict, config_header, is_mapping, load_torch_file, policy_id_for,  # noqa: E402
                             put_mlp, run_main, save_checkpoint, take_mlp)
 
 GPT = "_gpt_model."
@@ -255,16 +255,8 @@ def convert(cbet, vqvae, *, window_size, n_head, action_window_size=None, action
     head.update(head_hidden)
     head.update({"offset_hidden": ho, "decoder_hidden": hd})
 
-    try:
-        int(str(encoder_fingerprint), 0)
-    except ValueError:
-        raise ConvertError(f"--encoder-fingerprint: expected a decimal or 0x-hex number, got {encoder_fingerprint!r}") \
-            from None
     cfg = {
-        "format": "patch_policy",
-        "format_version": 1,
-        "policy_id": policy_id,
-        "encoder": {"id": encoder_id, "fingerprint": str(encoder_fingerprint)},
+        **config_header(policy_id, encoder_id, encoder_fingerprint),
         "observation": {"frames": int(window_size), "views": 1, "tokens": "cls", "token_dim": od,
                         "goal": "vector" if goal_dim > 0 else "none", "goal_dim": goal_dim, "proprio_dim": 0},
         "action": {"dim": a, "chunk": w, "dt": float(dt), "space": action_space, "scale": [1.0] * a,
