@@ -446,10 +446,8 @@ VisionEncoder::VisionEncoder(const std::string& model_dir, const VitOptions& opt
   if (c.gated) gate_ = activation(M * H);
   im2col_ = activation(B * N * C * p * p);
   out_ = activation(M * D);
-  if (!backend_.host_memory()) {
-    pixels_ = activation(B * C * options.image_h * options.image_w);
-    out_host_ = Tensor({M, D});
-  }
+  pixels_ = activation(B * C * options.image_h * options.image_w);
+  if (!backend_.host_memory()) out_host_ = Tensor({M, D});
   patches_out_ = Tensor({B, N, D});
   if (c.cls) cls_out_ = Tensor({B, D});
   if (c.registers > 0) reg_out_ = Tensor({B, c.registers, D});
@@ -581,8 +579,20 @@ const VisionEncoder::Rope& VisionEncoder::rope_tables(int64_t gh, int64_t gw) {
 }
 
 VisionEncoder::Output VisionEncoder::forward(const float* pixels, int64_t B, int64_t h, int64_t w) {
+  check_input(B, h, w);
+  if (backend_.host_memory()) return run(pixels, B, h, w);
+  backend_.upload(pixels_, pixels, B * config_.channels * h * w);
+  return run(pixels_, B, h, w);
+}
+
+VisionEncoder::Output VisionEncoder::forward_input(int64_t B, int64_t h, int64_t w) {
+  check_input(B, h, w);
+  return run(pixels_, B, h, w);
+}
+
+void VisionEncoder::check_input(int64_t B, int64_t h, int64_t w) const {
   const auto& c = config_;
-  const int64_t D = c.hidden, p = c.patch, R = c.registers, P = c.prefix_tokens();
+  const int64_t p = c.patch;
   if (B < 1 || B > options_.max_batch) {
     throw Error("VisionEncoder::forward: batch " + std::to_string(B) + " outside 1.." +
                 std::to_string(options_.max_batch));
@@ -591,12 +601,18 @@ VisionEncoder::Output VisionEncoder::forward(const float* pixels, int64_t B, int
     throw Error("VisionEncoder::forward: image " + std::to_string(h) + "x" + std::to_string(w) +
                 " is not a positive multiple of the patch size " + std::to_string(p));
   }
-  const int64_t gh = h / p, gw = w / p, N = gh * gw, T = P + N;
+  const int64_t T = c.prefix_tokens() + (h / p) * (w / p);
   if (T > max_tokens_) {
     throw Error("VisionEncoder::forward: image " + std::to_string(h) + "x" + std::to_string(w) + " needs " +
                 std::to_string(T) + " tokens, buffers hold " + std::to_string(max_tokens_) +
                 " (raise image_h/image_w in the encoder options)");
   }
+}
+
+VisionEncoder::Output VisionEncoder::run(const float* px, int64_t B, int64_t h, int64_t w) {
+  const auto& c = config_;
+  const int64_t D = c.hidden, p = c.patch, R = c.registers, P = c.prefix_tokens();
+  const int64_t gh = h / p, gw = w / p, N = gh * gw, T = P + N;
   const float* pos = pos_.size() > 0 ? position_embedding(gh, gw) : nullptr;
   const Rope* rope =
       c.family == VitFamily::kDinov3 || c.family == VitFamily::kVjepa2 ? &rope_tables(gh, gw) : nullptr;
@@ -604,11 +620,6 @@ VisionEncoder::Output VisionEncoder::forward(const float* pixels, int64_t B, int
 
   // Embeddings: [CLS (+ its position), registers, patches (+ positions)],
   // assembled with the seam's operators (backend memory).
-  const float* px = pixels;
-  if (!backend_.host_memory()) {
-    backend_.upload(pixels_, pixels, B * c.channels * h * w);
-    px = pixels_;
-  }
   backend_.patch_embed(px, B, c.channels, h, w, p, d_patch_w_, d_patch_b_, D, im2col_, attn_);
   float* x = x_;
   for (int64_t b = 0; b < B; ++b) {

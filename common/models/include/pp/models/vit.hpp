@@ -118,6 +118,17 @@ class VisionEncoder {
   /// forward().
   Output forward(const float* pixels, int64_t batch, int64_t h, int64_t w);
 
+  /// The model's input in backend memory (device memory on a device
+  /// backend): room for [max_batch, 3, image_h, image_w] floats. Image b of
+  /// a forward_input(batch, h, w) is read at b * 3 * h * w. For
+  /// preprocessing that writes its output where the model reads it (on the
+  /// GPU: no host round trip).
+  float* input_buffer() noexcept { return pixels_; }
+  /// forward() on the pixels already in input_buffer(); same shapes and
+  /// outputs. On a device backend the caller's writes into it must be
+  /// enqueued on the backend's stream (or finished) before the call.
+  Output forward_input(int64_t batch, int64_t h, int64_t w);
+
   const VitConfig& config() const noexcept { return config_; }
   const VitOptions& options() const noexcept { return options_; }
   bool antialias() const noexcept { return antialias_; }
@@ -136,6 +147,8 @@ class VisionEncoder {
     engine::Tensor host;
     const float* data = nullptr;  // in backend memory
   };
+  void check_input(int64_t batch, int64_t h, int64_t w) const;
+  Output run(const float* backend_pixels, int64_t batch, int64_t h, int64_t w);
   const float* position_embedding(int64_t gh, int64_t gw);
   const Rope& rope_tables(int64_t gh, int64_t gw);
   /// `t` in backend memory: t itself on a host-memory backend, else an
