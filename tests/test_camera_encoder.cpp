@@ -10,6 +10,8 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <functional>
+#include <tuple>
 #include <cstring>
 #include <map>
 #include <set>
@@ -24,7 +26,10 @@
 #include "pp/msgs/sample.hpp"
 #include "pp/dds/waitset.hpp"
 #include "pp/msgs/types.hpp"
+#include "pp/engine/backend.hpp"
+#include "pp/models/vit.hpp"
 #include "pp/util/process.hpp"
+#include "pp/vision/preprocess.hpp"
 #include "support.hpp"
 
 namespace {
@@ -127,6 +132,28 @@ TEST(CameraEncoder, ConfigErrorsStopTheServiceWithAClearMessage) {
   auto [rc4, out4] = run("cameras { id: \"cam0\" }\nencoder { model_dir: \"" + model + "\" precision: \"fp8\" }\n");
   EXPECT_EQ(rc4, 2);
   EXPECT_NE(out4.find("encoder.precision: the cpu backend computes in \"fp32\", got \"fp8\""), std::string::npos) << out4;
+  // Views: `cameras` or `cells`, never neither or both; camera ids unique
+  // across cells; one batch, so one input size.
+  auto [rc6, out6] = run("encoder { model_dir: \"" + model + "\" }\n");
+  EXPECT_EQ(rc6, 2);
+  EXPECT_NE(out6.find("cameras: expected at least 1 entry (or a `cells` list), got 0"), std::string::npos) << out6;
+  auto [rc7, out7] = run("cameras { id: \"cam0\" }\ncells { cell_id: \"a\" cameras { id: \"cam1\" } }\nencoder { model_dir: \"" +
+                         model + "\" }\n");
+  EXPECT_EQ(rc7, 2);
+  EXPECT_NE(out7.find("cameras and cells: give the views of one cell as `cameras` or several cells as `cells`, not both"),
+            std::string::npos)
+      << out7;
+  auto [rc8, out8] = run("cells { cell_id: \"a\" cameras { id: \"cam0\" } }\ncells { cell_id: \"b\" cameras { id: \"cam0\" } }\n"
+                         "encoder { model_dir: \"" + model + "\" }\n");
+  EXPECT_EQ(rc8, 2);
+  EXPECT_NE(out8.find("camera id \"cam0\" is used in cell a and in cell b"), std::string::npos) << out8;
+  auto [rc10, out10] = run("cells { cell_id: \"a\" cameras { id: \"cam0\" } }\n"
+                           "cells { cell_id: \"b\" cameras { id: \"cam1\" width: 1280 height: 480 } }\n"
+                           "encoder { model_dir: \"" + model + "\" preprocessing { crop_height: 0 crop_width: 0 } }\n");
+  EXPECT_EQ(rc10, 2);
+  EXPECT_NE(out10.find("camera 'cam1' (cell b): 1280x480 preprocesses to another size than camera 'cam0' (640x480)"),
+            std::string::npos)
+      << out10;
   if (!pp::engine::cuda_available()) {
     // No GPU here: asking for one is a clear start-up error, not a crash.
     auto [rc5, out5] = run("cameras { id: \"cam0\" }\nencoder { model_dir: \"" + model + "\" backend: \"cuda\" }\n");
@@ -521,6 +548,155 @@ TEST(CameraEncoder, HotSwapsAmongAllFiveEncoderFamilies) {
   }
   EXPECT_EQ(switches, 5);
   EXPECT_EQ(fingerprints.size(), 5u) << "one identity per encoder (the first and last are the same model)";
+  std::filesystem::remove_all(dir);
+}
+}  // namespace
+
+namespace {
+// One camera-encoder serving two robot cells (a shared GPU host): the views
+// of both cells are encoded as one batch and published per cell, each with
+// its own cell_id, frame_seq and views; the features equal a separate
+// encoding of each cell's images; a cell whose camera goes quiet does not
+// stop the other's stream.
+TEST(CameraEncoder, ServesSeveralCellsAsOneBatch) {
+  auto opts = pp::test::isolated();
+  auto dir = pp::test::temp_dir();
+  const std::string model = shared_golden("dinov2_tiny_reg4");
+  const std::string cfg = write_config(dir, opts, R"(
+cells {
+  cell_id: "left"
+  cameras { id: "left_wrist" kind: DDS width: 320 height: 240 }
+  cameras { id: "left_front" kind: DDS width: 320 height: 240 }
+}
+cells {
+  cell_id: "right"
+  cameras { id: "right_front" kind: DDS width: 320 height: 240 }
+}
+encoder { model_dir: ")" + model + R"(" threads: 1 }
+rate_hz: 10
+max_view_skew_ms: 500
+max_batch_wait_ms: 40
+status_period_s: 0.3
+)");
+  // Each camera shows its own still image, so every sample of a cell has the
+  // same expected features, whichever frames the service took.
+  const char* cams[3] = {"left_wrist", "left_front", "right_front"};
+  const cv::Mat images[3] = {scene(3), scene(9), scene(15)};
+
+  // The expected features: each cell encoded on its own, here.
+  auto backend = pp::engine::make_cpu_backend(1);
+  pp::models::VitOptions vo;
+  vo.max_batch = 2;
+  pp::models::VisionEncoder vit(model, vo, *backend);
+  pp::vision::Preprocessor pre(pp::vision::PreprocessConfig::for_model(model));
+  const auto [ih, iw] = pre.config().output_size(240, 320);
+  std::vector<float> pixels(2 * 3 * static_cast<size_t>(ih * iw));
+  std::map<std::string, std::vector<float>> expected;
+  for (const auto& [cell, first, n] : {std::make_tuple(std::string("left"), 0, 2), std::make_tuple(std::string("right"), 2, 1)}) {
+    for (int v = 0; v < n; ++v) {
+      pre.run(images[first + v].data, 240, 320, pp::vision::ChannelOrder::kBGR, pixels.data() + v * 3 * ih * iw);
+    }
+    const auto out = vit.forward(pixels.data(), n, ih, iw);
+    expected[cell].assign(out.patch_tokens, out.patch_tokens + n * out.patches * out.dim);
+  }
+
+  pp::dds::Participant p(opts);
+  pp::dds::Reader<pp_msg_PatchFeatures> features(p);
+  pp::dds::Reader<pp_msg_ServiceStatus> status(p);
+  pp::dds::Writer<pp_msg_CameraFrame> frames(p);
+  pp::dds::WaitSet ws(p);
+  struct Seen {
+    uint64_t seq = 0;
+    int64_t publish_ns = 0;
+  };
+  std::map<std::string, std::vector<Seen>> seen;
+  std::map<std::string, double> worst;
+  std::string bad;
+  ws.on_data(features, [&] {
+    features.take_each([&](const pp_msg_PatchFeatures& s, const dds_sample_info_t&) {
+      const std::string cell = s.cell_id;
+      if (!expected.count(cell)) {
+        bad = "unexpected cell '" + cell + "'";
+        return;
+      }
+      const uint32_t views = cell == "left" ? 2 : 1;
+      if (s.num_views != views || s.view_ids._length != views || s.capture_ns._length != views ||
+          std::string(s.view_ids._buffer[0]) != (cell == "left" ? "left_wrist" : "right_front") ||
+          s.dtype != pp_msg_TENSOR_DTYPE_F32 || s.payload._length != expected[cell].size() * 4 ||
+          std::string(s.header.source_id) != "enc_test") {
+        bad = "cell " + cell + ": wrong views, ids or shape";
+        return;
+      }
+      const float* got = reinterpret_cast<const float*>(s.payload._buffer);
+      double w = 0;
+      for (size_t i = 0; i < expected[cell].size(); ++i) w = std::max(w, std::fabs(double(got[i]) - expected[cell][i]));
+      worst[cell] = std::max(worst[cell], w);
+      seen[cell].push_back({s.frame_seq, pp::mono_ns()});
+    });
+  });
+  std::map<std::string, uint64_t> counters;
+  ws.on_data(status, [&] {
+    status.take_each([&](const pp_msg_ServiceStatus& s, const dds_sample_info_t&) {
+      for (uint32_t i = 0; i < s.counters._length; ++i) counters[s.counters._buffer[i].name] = s.counters._buffer[i].value;
+    });
+  });
+  pp::ChildProcess svc({PP_TEST_CAMERA_ENCODER, "--config", cfg}, dir + "/log.txt");
+  // Play the three cameras at ~25 Hz (raw BGR frames) until `done`.
+  uint64_t seq = 0;
+  auto play_until = [&](int ncams, const std::function<bool()>& done, int64_t timeout_ns) {
+    const int64_t end = pp::mono_ns() + timeout_ns;
+    while (!done() && pp::mono_ns() < end && svc.running()) {
+      ++seq;
+      for (int c = 0; c < ncams; ++c) {
+        pp_msg_CameraFrame f{};
+        pp::msgs::set_header(f.header, "camera-host", seq, pp::wall_ns());
+        pp::msgs::set_string(f.camera_id, cams[c]);
+        f.capture_ns = pp::wall_ns();
+        f.width = 320;
+        f.height = 240;
+        f.encoding = pp_msg_IMAGE_ENCODING_RAW_BGR8;
+        pp::msgs::borrow(f.data, images[c].data, 320 * 240 * 3);
+        frames.write(f);
+      }
+      pp::test::dispatch_until(ws, [] { return false; }, 40 * pp::kNsPerMs);
+    }
+    return done();
+  };
+  auto log_text = [&] {
+    std::ifstream log(dir + "/log.txt");
+    return std::string((std::istreambuf_iterator<char>(log)), std::istreambuf_iterator<char>());
+  };
+  ASSERT_TRUE(play_until(3, [&] { return seen["left"].size() >= 5 && seen["right"].size() >= 5 && counters["largest_batch_views"] == 3; },
+                         40 * pp::kNsPerS))
+      << "left " << seen["left"].size() << " right " << seen["right"].size() << " largest batch "
+      << counters["largest_batch_views"] << "\n" << log_text();
+  EXPECT_EQ(bad, "");
+  // One batch of both cells, and the same features as each cell on its own.
+  EXPECT_LT(worst["left"], 1e-4);
+  EXPECT_LT(worst["right"], 1e-4);
+  for (const auto& cell : {"left", "right"}) {
+    const auto& v = seen[cell];
+    for (size_t i = 1; i < v.size(); ++i) EXPECT_GT(v[i].seq, v[i - 1].seq) << cell;
+  }
+  std::printf("two cells, one batch: worst |diff| left %.2e right %.2e; %llu batches, %llu views\n", worst["left"],
+              worst["right"], static_cast<unsigned long long>(counters["encode_batches"]),
+              static_cast<unsigned long long>(counters["views_encoded"]));
+
+  // The right cell's camera goes quiet: the left cell keeps its stream.
+  const size_t left_before = seen["left"].size(), right_before = seen["right"].size();
+  const uint64_t quiet_before = counters["right_ticks_without_fresh_views"];
+  ASSERT_TRUE(play_until(2, [&] { return seen["left"].size() >= left_before + 8 && counters["right_ticks_without_fresh_views"] >= quiet_before + 3; },
+                         30 * pp::kNsPerS))
+      << "left " << seen["left"].size() - left_before << " new samples\n" << log_text();
+  EXPECT_LE(seen["right"].size(), right_before + 1) << "the quiet camera's cell published on";
+  // The left cell's samples keep the service's 10 Hz, not a timeout's pace.
+  const auto& l = seen["left"];
+  const int64_t span = l.back().publish_ns - l[left_before + 1].publish_ns;
+  EXPECT_LT(span / static_cast<int64_t>(l.size() - left_before - 2), 250 * pp::kNsPerMs);
+  EXPECT_GE(counters["batches_without_every_cell"], 3u);
+  svc.signal(SIGTERM);
+  ASSERT_TRUE(svc.wait_for(10000));
+  EXPECT_EQ(svc.exit_code(), 0) << log_text();
   std::filesystem::remove_all(dir);
 }
 }  // namespace

@@ -42,6 +42,10 @@ TEST(Config, DeployFilesLoadAndValidate) {
   EXPECT_EQ(enc.cameras_size(), 2);
   EXPECT_TRUE(fs::path(enc.dds().cyclone_config()).is_absolute()) << "paths are resolved against the config file";
   EXPECT_TRUE(fs::exists(enc.dds().cyclone_config()));
+  CameraEncoderConfig cells;
+  ASSERT_NO_THROW(pp::config::load(deploy + "/camera_encoder_gpu_cells.pbtxt", {}, cells));
+  EXPECT_EQ(cells.cells_size(), 2);
+  EXPECT_EQ(cells.cells(1).cameras_size(), 2);
   PolicyTrunkConfig pol;
   ASSERT_NO_THROW(pp::config::load(deploy + "/policy_trunk.pbtxt", {}, pol));
   FrankaBridgeConfig br;
@@ -114,7 +118,6 @@ encoder { model_dir: "no/such/model" }
   std::string e = error_of([&] { pp::config::load(path, {}, c); });
   EXPECT_NE(e.find("identity: expected a 'identity { ... }' block, got none"), std::string::npos) << e;
   EXPECT_NE(e.find("identity.service_id: expected a non-empty string"), std::string::npos) << e;
-  EXPECT_NE(e.find("cameras: expected at least 1 entry, got 0"), std::string::npos) << e;
   EXPECT_NE(e.find("encoder.model_dir: expected an existing path, got \"no/such/model\""), std::string::npos) << e;
   fs::remove_all(dir);
 }

@@ -6,8 +6,10 @@
 #include <cstring>
 #include <filesystem>
 #include <functional>
+#include <map>
 #include <mutex>
 #include <optional>
+#include <set>
 #include <system_error>
 #include <thread>
 
@@ -45,7 +47,6 @@ struct LoadedEncoder {
   std::vector<float> host_pixels;
   engine::PinnedBuffer pinned_pixels;
   float* pixels = nullptr;
-  std::vector<uint8_t> payload, cls, pooled;
   int64_t load_ns = 0, warm_ns = 0;
 };
 
@@ -133,18 +134,27 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, con
     }
   }
   e->preprocess = std::make_unique<vision::Preprocessor>(pc);
-  const auto out0 = pc.output_size(cfg.cameras(0).height(), cfg.cameras(0).width());
-  for (const auto& cam : cfg.cameras()) {
-    const auto rs = pc.resized_size(cam.height(), cam.width());
-    if (pc.center_crop && (rs.first < pc.crop_h || rs.second < pc.crop_w)) {
-      throw ConfigError("camera '" + cam.id() + "': " + std::to_string(cam.width()) + "x" +
-                        std::to_string(cam.height()) + " resizes to " + std::to_string(rs.second) + "x" +
-                        std::to_string(rs.first) + ", smaller than the " + std::to_string(pc.crop_w) + "x" +
-                        std::to_string(pc.crop_h) + " crop");
-    }
-    if (pc.output_size(cam.height(), cam.width()) != out0) {
-      throw ConfigError("camera '" + cam.id() + "': preprocesses to another size than camera '" + cfg.cameras(0).id() +
-                        "'; all views of a cell must give the same input size");
+  // Every view of every cell is one image of the batch: all must give the
+  // same input size.
+  const config::CameraSource& cam0 = cfg.cells(0).cameras(0);
+  const auto out0 = pc.output_size(cam0.height(), cam0.width());
+  int64_t views = 0;
+  for (const auto& cell : cfg.cells()) {
+    for (const auto& cam : cell.cameras()) {
+      ++views;
+      const auto rs = pc.resized_size(cam.height(), cam.width());
+      if (pc.center_crop && (rs.first < pc.crop_h || rs.second < pc.crop_w)) {
+        throw ConfigError("camera '" + cam.id() + "': " + std::to_string(cam.width()) + "x" +
+                          std::to_string(cam.height()) + " resizes to " + std::to_string(rs.second) + "x" +
+                          std::to_string(rs.first) + ", smaller than the " + std::to_string(pc.crop_w) + "x" +
+                          std::to_string(pc.crop_h) + " crop");
+      }
+      if (pc.output_size(cam.height(), cam.width()) != out0) {
+        throw ConfigError("camera '" + cam.id() + "' (cell " + cell.cell_id() + "): " + std::to_string(cam.width()) +
+                          "x" + std::to_string(cam.height()) + " preprocesses to another size than camera '" +
+                          cam0.id() + "' (" + std::to_string(cam0.width()) + "x" + std::to_string(cam0.height()) +
+                          "); all views one encoder serves are encoded as one batch and must give the same input size");
+      }
     }
   }
   e->image_h = out0.first;
@@ -154,7 +164,7 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, con
   mo.interpolation = enc.pos_embed_interpolation() == config::EncoderSpec::OFFSET ? models::PosEmbedInterpolation::kOffset
                                                                                    : models::PosEmbedInterpolation::kSize;
   mo.rope_grid = enc.rope_grid() == config::EncoderSpec::CONFIG ? models::RopeGrid::kConfig : models::RopeGrid::kActual;
-  mo.max_batch = cfg.cameras_size();
+  mo.max_batch = views;
   mo.image_h = e->image_h;
   mo.image_w = e->image_w;
   e->model = std::make_unique<models::VisionEncoder>(enc.model_dir(), mo, *e->backend);
@@ -166,10 +176,7 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, con
   e->model_dir = enc.model_dir();
   e->dtype = dtype;
   // Buffers for the worst case (all views), once.
-  const size_t V = static_cast<size_t>(cfg.cameras_size());
-  const int64_t p = e->model->config().patch, D = e->model->config().hidden;
-  const size_t N = static_cast<size_t>((e->image_h / p) * (e->image_w / p));
-  const size_t es = dtype == pp_msg_TENSOR_DTYPE_F32 ? 4 : 2;
+  const size_t V = static_cast<size_t>(views);
   const size_t n_pixels = V * 3 * static_cast<size_t>(e->image_h * e->image_w);
   if (e->backend->host_memory()) {
     e->host_pixels.assign(n_pixels, 0.0f);
@@ -179,9 +186,6 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, con
     e->pixels = e->pinned_pixels.data();
     std::fill(e->pixels, e->pixels + n_pixels, 0.0f);
   }
-  e->payload.resize(V * N * static_cast<size_t>(D) * es);
-  e->cls.resize(V * static_cast<size_t>(D) * es);
-  e->pooled.resize(V * static_cast<size_t>(D) * es);
   e->load_ns = mono_ns() - t_load;
   if (keep_going && !keep_going()) throw Error("cancelled");
   if (on_warming) on_warming();
@@ -189,6 +193,7 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, con
   const int64_t t_warm = mono_ns();
   e->model->forward(e->pixels, static_cast<int64_t>(V), e->image_h, e->image_w);
   e->warm_ns = mono_ns() - t_warm;
+  const int64_t D = e->model->config().hidden;
   spdlog::info("loaded {} ({}, {} layers, D={}, {} prefix tokens) from {} in {:.0f} ms, warmed in {:.0f} ms, fingerprint {:016x}",
                e->encoder_id, e->model->config().model_type, e->model->config().layers, D,
                e->model->config().prefix_tokens(), enc.model_dir(),
@@ -198,6 +203,22 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, con
 
 }  // namespace
 
+// A served robot cell: its cameras (the views of its samples), the newest
+// view set taken from them, and its output buffers and counters.
+struct CellState {
+  std::string cell_id;
+  std::unique_ptr<MultiViewCapture> capture;
+  size_t views = 0;
+  int64_t max_skew_ns = 0;
+  std::vector<Frame> frames;
+  std::vector<uint64_t> last_seq;
+  std::vector<int64_t> capture_ns;
+  std::vector<char> view_ids;  // pp_msg_Id per view
+  std::vector<uint8_t> payload, cls, pooled;
+  uint64_t frame_seq = 0, published = 0, ticks_without_views = 0;
+  bool ready = false, done = false;  // this tick: a usable view set / nothing more to wait for
+};
+
 struct EncoderService::Impl {
   config::CameraEncoderConfig cfg;
   std::unique_ptr<LoadedEncoder> enc;  // serving
@@ -206,9 +227,9 @@ struct EncoderService::Impl {
   std::unique_ptr<dds::Writer<pp_msg_ServiceStatus>> status_writer;
   std::unique_ptr<dds::Reader<pp_msg_EncoderCommand>> command_reader;
   std::unique_ptr<dds::Writer<pp_msg_EncoderStatus>> encoder_status_writer;
-  // After the participant: destroyed (camera threads joined) before it, as
-  // DDS cameras use its readers.
-  std::unique_ptr<MultiViewCapture> capture;
+  // One per served cell, after the participant: destroyed (camera threads
+  // joined) before it, as DDS cameras use its readers.
+  std::vector<std::unique_ptr<CellState>> cells;
   std::atomic<bool> stop{false};
 
   // Hot swap: a loader thread builds the next encoder; the encode loop
@@ -227,16 +248,11 @@ struct EncoderService::Impl {
   int64_t switched_ns = 0, last_load_ns = 0, last_warm_ns = 0;
   uint64_t status_seq = 0, swaps = 0, swap_failures = 0;
 
-  // per-frame buffers, sized at start
-  std::vector<Frame> frames;
-  std::vector<uint64_t> last_seq;
-  std::vector<int64_t> capture_ns;
-  std::vector<char> view_ids;
-
   // statistics
   LatencyWindow lat_preprocess{1024}, lat_encode{1024}, lat_capture_to_publish{1024};
   RateMeter rate_out;
   uint64_t published = 0, write_failures = 0, skew_waits = 0, bad_frames = 0;
+  uint64_t batches = 0, views_encoded = 0, largest_batch = 0, partial_batches = 0;
   std::string last_problem;
   service::StatusReport report;
   explicit Impl(const config::CameraEncoderConfig& c)
@@ -248,25 +264,65 @@ struct EncoderService::Impl {
   void publish_encoder_status();
   void on_command(const pp_msg_EncoderCommand& c);
   void maybe_switch();
+  // Why `cell`'s newest view set cannot be encoded by `e` (empty: it can).
+  std::string check_frames(const CellState& cell, const LoadedEncoder& e) const;
+  void publish(CellState& cell, const LoadedEncoder& e, const models::VisionEncoder::Output& out, size_t first_view,
+               int64_t enc_start_wall, int64_t enc_end_wall, log::RateLimiter& warn_limit);
 };
 
-EncoderService::EncoderService(const config::CameraEncoderConfig& cfg) : impl_(std::make_unique<Impl>(cfg)) {
+namespace {
+
+// `cameras` (one cell: identity.cell_id) or `cells`, as a list of cells;
+// throws ConfigError on neither or both, and on camera ids used twice.
+config::CameraEncoderConfig with_cells(const config::CameraEncoderConfig& in) {
+  config::CameraEncoderConfig c = in;
+  if (c.cameras_size() > 0 && c.cells_size() > 0) {
+    throw ConfigError("cameras and cells: give the views of one cell as `cameras` or several cells as `cells`, not both "
+                      "(got " + std::to_string(c.cameras_size()) + " cameras and " + std::to_string(c.cells_size()) +
+                      " cells)");
+  }
+  if (c.cameras_size() == 0 && c.cells_size() == 0) {
+    throw ConfigError("cameras: expected at least 1 entry (or a `cells` list), got 0");
+  }
+  if (c.cells_size() == 0) {
+    auto* cell = c.add_cells();
+    cell->set_cell_id(c.identity().cell_id());
+    *cell->mutable_cameras() = c.cameras();
+    c.clear_cameras();
+  }
+  std::map<std::string, std::string> camera_cell;
+  std::set<std::string> cell_ids;
+  for (int i = 0; i < c.cells_size(); ++i) {
+    const auto& cell = c.cells(i);
+    if (cell.cell_id().size() > pp_msg_MAX_ID_LEN) {
+      throw ConfigError("cells[" + std::to_string(i) + "].cell_id: longer than " + std::to_string(pp_msg_MAX_ID_LEN) +
+                        " characters");
+    }
+    if (!cell_ids.insert(cell.cell_id()).second) {
+      throw ConfigError("cells[" + std::to_string(i) + "].cell_id: \"" + cell.cell_id() + "\" is given twice");
+    }
+    for (const auto& cam : cell.cameras()) {
+      auto [it, fresh] = camera_cell.emplace(cam.id(), cell.cell_id());
+      if (!fresh) {
+        throw ConfigError("camera id \"" + cam.id() + "\" is used in cell " + it->second + " and in cell " +
+                          cell.cell_id() + "; camera ids are unique across the cells of one service");
+      }
+    }
+  }
+  return c;
+}
+
+}  // namespace
+
+EncoderService::EncoderService(const config::CameraEncoderConfig& config)
+    : impl_(std::make_unique<Impl>(with_cells(config))) {
   Impl& m = *impl_;
+  const config::CameraEncoderConfig& cfg = m.cfg;
   m.enc = load_encoder(cfg.encoder(), cfg,
                        cfg.output_dtype() == config::CameraEncoderConfig::F16 ? pp_msg_TENSOR_DTYPE_F16
                                                                                : pp_msg_TENSOR_DTYPE_F32);
   m.last_load_ns = m.enc->load_ns;
   m.last_warm_ns = m.enc->warm_ns;
-
-  const size_t V = static_cast<size_t>(cfg.cameras_size());
-  m.capture_ns.resize(V);
-  m.view_ids.assign(V * sizeof(pp_msg_Id), '\0');
-  m.last_seq.assign(V, 0);
-  for (size_t i = 0; i < V; ++i) {
-    if (!msgs::set_string(reinterpret_cast<pp_msg_Id*>(m.view_ids.data())[i], cfg.cameras(static_cast<int>(i)).id())) {
-      throw ConfigError("cameras[" + std::to_string(i) + "].id: longer than 63 characters");
-    }
-  }
 
   m.participant = std::make_unique<dds::Participant>(service::participant_options(cfg.identity(), cfg.dds()));
   const dds::EndpointOptions eo = service::endpoint_options(cfg.dds());
@@ -276,9 +332,26 @@ EncoderService::EncoderService(const config::CameraEncoderConfig& cfg) : impl_(s
   m.command_reader = std::make_unique<dds::Reader<pp_msg_EncoderCommand>>(*m.participant, service::qos(cfg.dds(), "commands"), eo);
   m.encoder_status_writer = std::make_unique<dds::Writer<pp_msg_EncoderStatus>>(*m.participant);
 
-  std::vector<std::unique_ptr<CameraSource>> cams;
-  for (const auto& cam : cfg.cameras()) cams.push_back(make_camera(cam, m.participant.get()));
-  m.capture = std::make_unique<MultiViewCapture>(std::move(cams));
+  for (const auto& cc : cfg.cells()) {
+    auto cell = std::make_unique<CellState>();
+    cell->cell_id = cc.cell_id();
+    cell->views = static_cast<size_t>(cc.cameras_size());
+    cell->max_skew_ns =
+        static_cast<int64_t>((cc.has_max_view_skew_ms() ? cc.max_view_skew_ms() : cfg.max_view_skew_ms()) * 1e6);
+    cell->capture_ns.resize(cell->views);
+    cell->view_ids.assign(cell->views * sizeof(pp_msg_Id), '\0');
+    cell->last_seq.assign(cell->views, 0);
+    for (size_t i = 0; i < cell->views; ++i) {
+      if (!msgs::set_string(reinterpret_cast<pp_msg_Id*>(cell->view_ids.data())[i], cc.cameras(static_cast<int>(i)).id())) {
+        throw ConfigError("camera id \"" + cc.cameras(static_cast<int>(i)).id() + "\": longer than " +
+                          std::to_string(pp_msg_MAX_ID_LEN) + " characters");
+      }
+    }
+    std::vector<std::unique_ptr<CameraSource>> cams;
+    for (const auto& cam : cc.cameras()) cams.push_back(make_camera(cam, m.participant.get()));
+    cell->capture = std::make_unique<MultiViewCapture>(std::move(cams));
+    m.cells.push_back(std::move(cell));
+  }
 }
 
 void EncoderService::Impl::publish_encoder_status() {
@@ -444,25 +517,102 @@ uint64_t EncoderService::fingerprint() const noexcept {
 
 void EncoderService::stop() noexcept { impl_->stop = true; }
 
+std::string EncoderService::Impl::check_frames(const CellState& cell, const LoadedEncoder& e) const {
+  for (size_t v = 0; v < cell.views; ++v) {
+    const Frame& f = cell.frames[v];
+    const std::string who = "camera " + cell.capture->view_id(v) + (cells.size() > 1 ? " (cell " + cell.cell_id + ")" : "");
+    if (f.width <= 0 || f.height <= 0 || f.pixels.size() != static_cast<size_t>(f.width * f.height * 3)) {
+      return who + ": frame of " + std::to_string(f.pixels.size()) + " bytes for " + std::to_string(f.width) + "x" +
+             std::to_string(f.height) + "x3";
+    }
+    if (e.preprocess->config().output_size(f.height, f.width) != std::make_pair(e.image_h, e.image_w)) {
+      return who + ": " + std::to_string(f.width) + "x" + std::to_string(f.height) +
+             " frame preprocesses to another size than the configured " + std::to_string(e.image_w) + "x" +
+             std::to_string(e.image_h) + " input";
+    }
+    const auto rs = e.preprocess->config().resized_size(f.height, f.width);
+    if (rs.first < e.image_h || rs.second < e.image_w) {
+      return who + ": " + std::to_string(f.width) + "x" + std::to_string(f.height) + " frame resizes to " +
+             std::to_string(rs.second) + "x" + std::to_string(rs.first) + ", smaller than the " +
+             std::to_string(e.image_w) + "x" + std::to_string(e.image_h) + " crop";
+    }
+  }
+  return {};
+}
+
+void EncoderService::Impl::publish(CellState& cell, const LoadedEncoder& e, const models::VisionEncoder::Output& out,
+                                   size_t first_view, int64_t enc_start_wall, int64_t enc_end_wall,
+                                   log::RateLimiter& warn_limit) {
+  const size_t V = cell.views;
+  const size_t D = static_cast<size_t>(out.dim), N = static_cast<size_t>(out.patches);
+  const size_t tokens = V * N * D, vec = V * D;
+  const size_t es = e.dtype == pp_msg_TENSOR_DTYPE_F32 ? 4 : 2;
+  // Sized for the serving encoder (grows only after a swap to a larger one).
+  if (cell.payload.size() < tokens * es) cell.payload.resize(tokens * es);
+  if (cell.cls.size() < vec * es) cell.cls.resize(vec * es);
+  if (cell.pooled.size() < vec * es) cell.pooled.resize(vec * es);
+  msgs::encode_tensor(out.patch_tokens + first_view * N * D, tokens, e.dtype, cell.payload.data());
+  // SigLIP and V-JEPA 2 have no CLS token: their samples carry none.
+  const bool with_cls = cfg.publish_cls() && out.cls != nullptr;
+  if (with_cls) msgs::encode_tensor(out.cls + first_view * D, vec, e.dtype, cell.cls.data());
+  if (cfg.publish_pooled()) msgs::encode_tensor(out.pooled + first_view * D, vec, e.dtype, cell.pooled.data());
+
+  pp_msg_PatchFeatures s{};
+  int64_t oldest = cell.capture_ns[0];
+  for (size_t v = 1; v < V; ++v) oldest = std::min(oldest, cell.capture_ns[v]);
+  msgs::set_header(s.header, cfg.identity().service_id(), ++cell.frame_seq, oldest);
+  msgs::set_string(s.cell_id, cell.cell_id);
+  s.frame_seq = cell.frame_seq;
+  msgs::borrow(s.capture_ns, cell.capture_ns.data(), V);
+  msgs::borrow(s.view_ids, reinterpret_cast<pp_msg_Id*>(cell.view_ids.data()), V);
+  s.encode_start_ns = enc_start_wall;
+  s.encode_end_ns = enc_end_wall;
+  msgs::set_string(s.encoder_id, e.encoder_id);
+  s.encoder_fingerprint = e.fingerprint;
+  s.num_views = static_cast<uint16_t>(V);
+  s.grid_h = static_cast<uint16_t>(out.grid_h);
+  s.grid_w = static_cast<uint16_t>(out.grid_w);
+  s.token_dim = static_cast<uint16_t>(out.dim);
+  s.dtype = e.dtype;
+  msgs::borrow(s.payload, cell.payload.data(), tokens * es);
+  msgs::borrow(s.cls, cell.cls.data(), with_cls ? vec * es : 0);
+  msgs::borrow(s.pooled, cell.pooled.data(), cfg.publish_pooled() ? vec * es : 0);
+  const dds::Status st = features_writer->write(s);
+  if (st == dds::Status::kOk) {
+    ++published;
+    ++cell.published;
+    rate_out.tick(mono_ns(), s.payload._length);
+    lat_capture_to_publish.record(wall_ns() - oldest);
+  } else {
+    ++write_failures;
+    if (warn_limit.admit(mono_ns())) {
+      spdlog::warn("PatchFeatures write failed for cell {}: {} ({} failures so far)", cell.cell_id, dds::to_string(st),
+                   write_failures);
+    }
+  }
+}
+
 int EncoderService::run() {
   Impl& m = *impl_;
   const auto& cfg = m.cfg;
   const int64_t period = static_cast<int64_t>(1e9 / cfg.rate_hz());
   const int64_t status_period = static_cast<int64_t>(cfg.status_period_s() * 1e9);
-  const int64_t skew = static_cast<int64_t>(cfg.max_view_skew_ms() * 1e6);
-  const size_t V = m.capture->views();
+  const int64_t batch_wait = static_cast<int64_t>(cfg.max_batch_wait_ms() * 1e6);
+  const bool several = m.cells.size() > 1;
+  size_t total_views = 0;
+  for (const auto& c : m.cells) total_views += c->views;
   log::RateLimiter warn_limit(5 * kNsPerS);
   int64_t next = mono_ns();
   int64_t next_status = next + status_period;
-  uint64_t frame_seq = 0;
-  spdlog::info("publishing {} views at {:.1f} Hz as {} ({}x{} input), fingerprint {:016x}", V, cfg.rate_hz(),
-               m.enc->dtype == pp_msg_TENSOR_DTYPE_F16 ? "f16" : "f32", m.enc->image_h, m.enc->image_w,
-               m.enc->fingerprint);
+  spdlog::info("publishing {} views of {} cell{} at {:.1f} Hz as {} ({}x{} input), fingerprint {:016x}", total_views,
+               m.cells.size(), several ? "s" : "", cfg.rate_hz(), m.enc->dtype == pp_msg_TENSOR_DTYPE_F16 ? "f16" : "f32",
+               m.enc->image_h, m.enc->image_w, m.enc->fingerprint);
   m.publish_encoder_status();
 
   while (!m.stop) {
-    // Wait for the next tick; then for a fresh, consistent set of views
-    // (bounded by the tick period, counted as a skew wait if it fails).
+    // Wait for the next tick; then for a fresh, consistent set of views of
+    // every cell (bounded by the tick period, and by max_batch_wait_ms once
+    // one cell is ready; a cell without one is counted and goes next time).
     timespec ts{static_cast<time_t>(next / kNsPerS), static_cast<long>(next % kNsPerS)};
     clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr);
     next += period;
@@ -471,103 +621,71 @@ int EncoderService::run() {
     m.command_reader->take_each([&](const pp_msg_EncoderCommand& c, const dds_sample_info_t&) { m.on_command(c); });
     m.maybe_switch();
     LoadedEncoder& e = *m.enc;
-    const int64_t D = e.model->config().hidden;
-    bool got = false;
-    while (!m.stop && mono_ns() < next) {
-      if (m.capture->latest(m.frames, m.last_seq, skew)) {
-        got = true;
-        break;
+    for (auto& c : m.cells) c->ready = c->done = false;
+    int64_t batch_deadline = next;
+    size_t pending = m.cells.size();
+    while (!m.stop && pending > 0 && mono_ns() < batch_deadline) {
+      for (auto& cp : m.cells) {
+        CellState& c = *cp;
+        if (c.done || !c.capture->latest(c.frames, c.last_seq, c.max_skew_ns)) continue;
+        c.done = true;
+        --pending;
+        for (size_t v = 0; v < c.views; ++v) c.last_seq[v] = c.frames[v].seq;
+        // A frame that cannot be used (wrong size or channel count, a
+        // camera that changed its resolution) is dropped and counted; the
+        // service keeps publishing what it can and reports why in
+        // ServiceStatus.
+        const std::string bad = m.check_frames(c, e);
+        if (!bad.empty()) {
+          ++m.bad_frames;
+          m.last_problem = bad;
+          if (warn_limit.admit(mono_ns())) spdlog::warn("dropping frame set: {} ({} so far)", bad, m.bad_frames);
+          continue;
+        }
+        c.ready = true;
+        batch_deadline = std::min(batch_deadline, mono_ns() + batch_wait);
       }
-      timespec nap{0, 2'000'000};  // frames arrive every few ms: re-check soon
+      if (pending == 0) break;
+      timespec nap{0, 1'000'000};  // frames arrive every few ms: re-check soon
       nanosleep(&nap, nullptr);
     }
-    // A frame that cannot be used (wrong size or channel count, a camera
-    // that changed its resolution) is dropped and counted; the service keeps
-    // publishing what it can and reports why in ServiceStatus.
-    std::string bad_frame;
-    if (got) {
-      for (size_t v = 0; v < V && bad_frame.empty(); ++v) {
-        const Frame& f = m.frames[v];
-        m.last_seq[v] = f.seq;
-        if (f.width <= 0 || f.height <= 0 || f.pixels.size() != static_cast<size_t>(f.width * f.height * 3)) {
-          bad_frame = "camera " + m.capture->view_id(v) + ": frame of " + std::to_string(f.pixels.size()) +
-                      " bytes for " + std::to_string(f.width) + "x" + std::to_string(f.height) + "x3";
-        } else if (e.preprocess->config().output_size(f.height, f.width) != std::make_pair(e.image_h, e.image_w)) {
-          bad_frame = "camera " + m.capture->view_id(v) + ": " + std::to_string(f.width) + "x" +
-                      std::to_string(f.height) + " frame preprocesses to another size than the configured " +
-                      std::to_string(e.image_w) + "x" + std::to_string(e.image_h) + " input";
-        } else {
-          const auto rs = e.preprocess->config().resized_size(f.height, f.width);
-          if (rs.first < e.image_h || rs.second < e.image_w) {
-            bad_frame = "camera " + m.capture->view_id(v) + ": " + std::to_string(f.width) + "x" +
-                        std::to_string(f.height) + " frame resizes to " + std::to_string(rs.second) + "x" +
-                        std::to_string(rs.first) + ", smaller than the " + std::to_string(e.image_w) + "x" +
-                        std::to_string(e.image_h) + " crop";
-          }
-        }
+    size_t B = 0;
+    for (auto& c : m.cells) {
+      if (c->ready) {
+        B += c->views;
+      } else if (!c->done) {
+        ++c->ticks_without_views;
+        ++m.skew_waits;
       }
     }
-    if (!bad_frame.empty()) {
-      ++m.bad_frames;
-      m.last_problem = bad_frame;
-      if (warn_limit.admit(mono_ns())) spdlog::warn("dropping frame set: {} ({} so far)", bad_frame, m.bad_frames);
-    } else if (!got) {
-      ++m.skew_waits;
-    } else {
+    if (B > 0) {
+      // Every ready cell's views, one batch: preprocess, encode, publish per cell.
       const int64_t t_pre = mono_ns();
       const size_t plane = static_cast<size_t>(3 * e.image_h * e.image_w);
-      for (size_t v = 0; v < V; ++v) {
-        const Frame& f = m.frames[v];
-        e.preprocess->run(f.pixels.data(), f.height, f.width, f.order, e.pixels + v * plane);
-        m.capture_ns[v] = f.capture_ns;
+      size_t b = 0;
+      for (auto& c : m.cells) {
+        if (!c->ready) continue;
+        for (size_t v = 0; v < c->views; ++v, ++b) {
+          const Frame& f = c->frames[v];
+          e.preprocess->run(f.pixels.data(), f.height, f.width, f.order, e.pixels + b * plane);
+          c->capture_ns[v] = f.capture_ns;
+        }
       }
       const int64_t t_enc = mono_ns();
       const int64_t enc_start_wall = wall_ns();
-      auto out = e.model->forward(e.pixels, static_cast<int64_t>(V), e.image_h, e.image_w);
+      const auto out = e.model->forward(e.pixels, static_cast<int64_t>(B), e.image_h, e.image_w);
       const int64_t enc_end_wall = wall_ns();
-      const int64_t t_done = mono_ns();
       m.lat_preprocess.record(t_enc - t_pre);
-      m.lat_encode.record(t_done - t_enc);
-
-      const size_t tokens = static_cast<size_t>(out.batch * out.patches * out.dim);
-      const size_t es = e.dtype == pp_msg_TENSOR_DTYPE_F32 ? 4 : 2;
-      msgs::encode_tensor(out.patch_tokens, tokens, e.dtype, e.payload.data());
-      const size_t vec = static_cast<size_t>(out.batch * D);
-      // SigLIP and V-JEPA 2 have no CLS token: their samples carry none.
-      const bool with_cls = cfg.publish_cls() && out.cls != nullptr;
-      if (with_cls) msgs::encode_tensor(out.cls, vec, e.dtype, e.cls.data());
-      if (cfg.publish_pooled()) msgs::encode_tensor(out.pooled, vec, e.dtype, e.pooled.data());
-
-      pp_msg_PatchFeatures s{};
-      int64_t oldest = m.capture_ns[0];
-      for (size_t v = 1; v < V; ++v) oldest = std::min(oldest, m.capture_ns[v]);
-      msgs::set_header(s.header, cfg.identity().service_id(), ++frame_seq, oldest);
-      msgs::set_string(s.cell_id, cfg.identity().cell_id());
-      s.frame_seq = frame_seq;
-      msgs::borrow(s.capture_ns, m.capture_ns.data(), V);
-      msgs::borrow(s.view_ids, reinterpret_cast<pp_msg_Id*>(m.view_ids.data()), V);
-      s.encode_start_ns = enc_start_wall;
-      s.encode_end_ns = enc_end_wall;
-      msgs::set_string(s.encoder_id, e.encoder_id);
-      s.encoder_fingerprint = e.fingerprint;
-      s.num_views = static_cast<uint16_t>(V);
-      s.grid_h = static_cast<uint16_t>(out.grid_h);
-      s.grid_w = static_cast<uint16_t>(out.grid_w);
-      s.token_dim = static_cast<uint16_t>(out.dim);
-      s.dtype = e.dtype;
-      msgs::borrow(s.payload, e.payload.data(), tokens * es);
-      msgs::borrow(s.cls, e.cls.data(), with_cls ? vec * es : 0);
-      msgs::borrow(s.pooled, e.pooled.data(), cfg.publish_pooled() ? vec * es : 0);
-      const dds::Status st = m.features_writer->write(s);
-      if (st == dds::Status::kOk) {
-        ++m.published;
-        m.rate_out.tick(mono_ns(), s.payload._length);
-        m.lat_capture_to_publish.record(wall_ns() - oldest);
-      } else {
-        ++m.write_failures;
-        if (warn_limit.admit(mono_ns())) {
-          spdlog::warn("PatchFeatures write failed: {} ({} failures so far)", dds::to_string(st), m.write_failures);
-        }
+      m.lat_encode.record(mono_ns() - t_enc);
+      ++m.batches;
+      m.views_encoded += B;
+      m.largest_batch = std::max<uint64_t>(m.largest_batch, B);
+      if (B < total_views) ++m.partial_batches;
+      size_t first = 0;
+      for (auto& c : m.cells) {
+        if (!c->ready) continue;
+        m.publish(*c, e, out, first, enc_start_wall, enc_end_wall, warn_limit);
+        first += c->views;
       }
     }
 
@@ -582,13 +700,23 @@ int EncoderService::run() {
       r.counter("write_failures", m.write_failures);
       r.counter("ticks_without_fresh_views", m.skew_waits);
       r.counter("frame_sets_dropped", m.bad_frames);
+      r.counter("encode_batches", m.batches);
+      r.counter("views_encoded", m.views_encoded);
+      r.counter("largest_batch_views", m.largest_batch);
+      r.counter("batches_without_every_cell", m.partial_batches);
       std::string problem = m.last_problem;
       m.last_problem.clear();  // reported once per window
-      for (size_t v = 0; v < V; ++v) {
-        auto vc = m.capture->counters(v);
-        r.counter(m.capture->view_id(v) + "_frames", vc.frames);
-        r.counter(m.capture->view_id(v) + "_errors", vc.errors);
-        if (vc.ended || vc.errors) problem = "camera " + m.capture->view_id(v) + ": " + vc.last_error;
+      for (auto& c : m.cells) {
+        if (several) {
+          r.counter(c->cell_id + "_features_published", c->published);
+          r.counter(c->cell_id + "_ticks_without_fresh_views", c->ticks_without_views);
+        }
+        for (size_t v = 0; v < c->views; ++v) {
+          auto vc = c->capture->counters(v);
+          r.counter(c->capture->view_id(v) + "_frames", vc.frames);
+          r.counter(c->capture->view_id(v) + "_errors", vc.errors);
+          if (vc.ended || vc.errors) problem = "camera " + c->capture->view_id(v) + ": " + vc.last_error;
+        }
       }
       r.counter("encoder_swaps", m.swaps);
       r.counter("encoder_swap_failures", m.swap_failures);

@@ -2,7 +2,10 @@
 /// @file
 /// The camera-encoder service: capture all views -> preprocess -> encode the
 /// views as one batch -> publish PatchFeatures, at the configured rate, with
-/// per-stage timings in ServiceStatus.
+/// per-stage timings in ServiceStatus. With `cells`, one service serves
+/// several robot cells: the ready view sets of all cells form one batch, and
+/// each cell's features are published under its own cell_id and frame_seq
+/// (a late cell waits at most max_batch_wait_ms, then goes next tick).
 ///
 /// Hot swap: an EncoderCommand SWAP for this service (`ppctl encoder swap`)
 /// loads and warms the new model folder on a loader thread, with its own
