@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <utility>
 #include <vector>
 
 #include "pp/util/error.hpp"
@@ -190,6 +191,105 @@ BicubicResampler::BicubicResampler(int64_t in_h, int64_t in_w, const ResampleSpe
     m.py = plain_axis(m.oh, sh);
     m.px = plain_axis(m.ow, sw);
   }
+}
+
+namespace {
+
+ResampleTaps identity_taps(int64_t n) {
+  ResampleTaps t;
+  t.in = t.out = n;
+  t.max_taps = 1;
+  t.start.resize(static_cast<size_t>(n));
+  for (int64_t i = 0; i < n; ++i) t.start[static_cast<size_t>(i)] = static_cast<int32_t>(i);
+  t.count.assign(static_cast<size_t>(n), 1);
+  t.weights.assign(static_cast<size_t>(n), 1.0f);
+  return t;
+}
+
+ResampleTaps aa_taps(int64_t in, int64_t out, float scale, bool bilinear) {
+  AxisWeights aw = aa_weights(in, out, scale, bilinear);
+  ResampleTaps t;
+  t.in = in;
+  t.out = out;
+  t.max_taps = aw.max_taps;
+  t.start.assign(aw.start.begin(), aw.start.end());
+  t.count.assign(aw.count.begin(), aw.count.end());
+  t.weights = std::move(aw.w);
+  // aa_weights leaves weights past count at 0 (assign) and may give
+  // count <= 0 only for an empty window, which the filter's support rules out.
+  return t;
+}
+
+// The plain kernel's 4 taps at clamped indices y0-1+k, merged into one
+// contiguous in-range window per output sample.
+ResampleTaps plain_taps(int64_t in, int64_t out, float scale) {
+  const PlainAxis ax = plain_axis(out, scale);
+  ResampleTaps t;
+  t.in = in;
+  t.out = out;
+  t.max_taps = 4;
+  t.start.resize(static_cast<size_t>(out));
+  t.count.resize(static_cast<size_t>(out));
+  t.weights.assign(static_cast<size_t>(out) * 4, 0.0f);
+  for (int64_t i = 0; i < out; ++i) {
+    const int64_t first = ax.first[static_cast<size_t>(i)];
+    const float* c = &ax.coef[static_cast<size_t>(i) * 4];
+    int64_t idx[4];
+    for (int k = 0; k < 4; ++k) idx[k] = std::min(std::max<int64_t>(first + k, 0), in - 1);
+    float w[4] = {0.0f, 0.0f, 0.0f, 0.0f};
+    for (int k = 0; k < 4; ++k) w[idx[k] - idx[0]] += c[k];  // idx is non-decreasing, steps of 0 or 1
+    int64_t lo = 0, hi = idx[3] - idx[0];  // inclusive window within w
+    while (lo < hi && w[lo] == 0.0f) ++lo;
+    while (hi > lo && w[hi] == 0.0f) --hi;
+    t.start[static_cast<size_t>(i)] = static_cast<int32_t>(idx[0] + lo);
+    t.count[static_cast<size_t>(i)] = static_cast<int32_t>(hi - lo + 1);
+    for (int64_t j = lo; j <= hi; ++j) t.weights[static_cast<size_t>(i * 4 + (j - lo))] = w[j];
+  }
+  // Narrow the rows to the widest window (1 for an unchanged axis: identity).
+  const int64_t widest = *std::max_element(t.count.begin(), t.count.end());
+  if (widest < 4) {
+    for (int64_t i = 0; i < out; ++i) {
+      for (int64_t j = 0; j < widest; ++j) {
+        t.weights[static_cast<size_t>(i * widest + j)] = t.weights[static_cast<size_t>(i * 4 + j)];
+      }
+    }
+    t.weights.resize(static_cast<size_t>(out * widest));
+    t.max_taps = widest;
+  }
+  return t;
+}
+
+}  // namespace
+
+ResampleTables resample_taps(int64_t in_h, int64_t in_w, const ResampleSpec& spec) {
+  if (spec.out_h <= 0 || spec.out_w <= 0 || in_h <= 0 || in_w <= 0) {
+    throw Error("resample taps: expected positive sizes, got in " + std::to_string(in_h) + "x" + std::to_string(in_w) +
+                " out " + std::to_string(spec.out_h) + "x" + std::to_string(spec.out_w));
+  }
+  if (spec.bilinear && !spec.antialias) {
+    throw Error("resample: the bilinear filter is only implemented antialiased (PIL BILINEAR), got antialias = false");
+  }
+  constexpr int64_t kMax = 0x7fffffff;
+  if (in_h > kMax || in_w > kMax || spec.out_h > kMax || spec.out_w > kMax) {
+    throw Error("resample taps: sizes in " + std::to_string(in_h) + "x" + std::to_string(in_w) + " out " +
+                std::to_string(spec.out_h) + "x" + std::to_string(spec.out_w) + " do not fit int32");
+  }
+  const float sh = axis_scale(in_h, spec.out_h, spec.scale_h);
+  const float sw = axis_scale(in_w, spec.out_w, spec.scale_w);
+  ResampleTables t;
+  if (spec.antialias) {
+    // BicubicResampler::run_aa skips the pass of an axis whose size is kept.
+    t.horizontal = spec.out_w == in_w ? identity_taps(in_w) : aa_taps(in_w, spec.out_w, sw, spec.bilinear);
+    t.vertical = spec.out_h == in_h ? identity_taps(in_h) : aa_taps(in_h, spec.out_h, sh, spec.bilinear);
+  } else if (spec.out_h == in_h && spec.out_w == in_w) {
+    // The plain path copies when neither size changes (whatever the scale).
+    t.horizontal = identity_taps(in_w);
+    t.vertical = identity_taps(in_h);
+  } else {
+    t.horizontal = plain_taps(in_w, spec.out_w, sw);
+    t.vertical = plain_taps(in_h, spec.out_h, sh);
+  }
+  return t;
 }
 
 BicubicResampler::~BicubicResampler() = default;

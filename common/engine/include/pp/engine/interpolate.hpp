@@ -19,6 +19,7 @@
 
 #include <cstdint>
 #include <memory>
+#include <vector>
 
 namespace pp::engine {
 
@@ -41,6 +42,34 @@ ResampleSpec resample_by_factor(int64_t in_h, int64_t in_w, double factor_h, dou
 /// (dst, contiguous). Allocates its tables; for per-frame use keep a
 /// BicubicResampler.
 void bicubic_resample(const float* src, int64_t C, int64_t in_h, int64_t in_w, const ResampleSpec& spec, float* dst);
+
+/// The taps of one axis of a separable resampling: output sample i is
+/// sum_j weights[i * max_taps + j] * input[start[i] + j] for j < count[i],
+/// accumulated in that order from 0. Indices are in range (0 <= start,
+/// start + count <= in); weights past count are 0.
+struct ResampleTaps {
+  int64_t in = 0, out = 0, max_taps = 0;
+  std::vector<int32_t> start, count;
+  std::vector<float> weights;  ///< [out * max_taps]
+};
+
+/// Both axes of a resampling: horizontal first (rows of in_w -> out_w), then
+/// vertical (in_h -> out_h), as BicubicResampler computes.
+struct ResampleTables {
+  ResampleTaps vertical, horizontal;
+};
+
+/// The tables that reproduce BicubicResampler(in_h, in_w, spec) when applied
+/// in float32, horizontal pass first: the antialiased (and bilinear) tables
+/// as the resampler uses them; the plain bicubic's 4 border-clamped taps
+/// merged where clamping makes indices coincide (weights added; only the
+/// rounding of those sums differs from the resampler's, ~1e-7 relative) and
+/// exact zero weights trimmed from both ends (no effect on finite inputs);
+/// identity taps (count 1, weight 1) for an
+/// axis the resampler copies (antialiased: out == in on that axis; plain:
+/// both axes unchanged). Throws pp::Error as the resampler's constructor
+/// does, and when a size does not fit int32.
+ResampleTables resample_taps(int64_t in_h, int64_t in_w, const ResampleSpec& spec);
 
 /// A resampling of one input size, with its tap tables and scratch built
 /// once: run() allocates nothing. Not thread-safe (owns its scratch).
