@@ -14,17 +14,18 @@ find_library(PP_OPENBLAS_LIB openblas PATHS /usr/lib/x86_64-linux-gnu/openblas-o
   /usr/lib/aarch64-linux-gnu/openblas-openmp NO_DEFAULT_PATH REQUIRED)
 
 add_library(pp_engine STATIC src/tensor.cpp src/safetensors.cpp src/json_config.cpp src/interpolate.cpp
-  src/cpu_backend.cpp src/backend_select.cpp)
+  src/cpu_backend.cpp src/backend_select.cpp src/image_resize.cpp)
 add_library(pp::engine ALIAS pp_engine)
 target_include_directories(pp_engine PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_include_directories(pp_engine PRIVATE ${PP_OPENBLAS_INCLUDE})
 target_link_libraries(pp_engine PUBLIC pp::util OpenMP::OpenMP_CXX ${PP_OPENBLAS_LIB}
   PRIVATE Eigen3::Eigen nlohmann_json::nlohmann_json pp::warnings)
 
-# The CUDA backend (pp/engine/cuda_backend.hpp) when the toolkit was found
+# The CUDA backend (pp/engine/cuda_backend.hpp) and the image preprocessing
+# kernels (pp/engine/cuda_image.hpp) when the toolkit was found
 # (top-level PP_CUDA), else the entry points that say "built without CUDA".
 if(PP_HAVE_CUDA)
-  target_sources(pp_engine PRIVATE src/cuda_backend.cu)
+  target_sources(pp_engine PRIVATE src/cuda_backend.cu src/cuda_image.cu)
   string(REPLACE ";" "," pp_cuda_archs "${CMAKE_CUDA_ARCHITECTURES}")
   set_source_files_properties(src/cuda_backend.cu PROPERTIES COMPILE_DEFINITIONS "PP_CUDA_ARCHS=\"${pp_cuda_archs}\"")
   target_compile_definitions(pp_engine PUBLIC PP_HAVE_CUDA=1)

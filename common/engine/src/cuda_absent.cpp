@@ -1,10 +1,12 @@
 // The CUDA entry points of a build without the CUDA toolkit (PP_CUDA=OFF, or
 // AUTO without nvcc): no device is ever available, and asking for a backend
-// or device memory throws. The real implementation is cuda_backend.cu.
+// or device memory throws. The real implementations are cuda_backend.cu and
+// cuda_image.cu.
 
 #include <utility>
 
 #include "pp/engine/cuda_backend.hpp"
+#include "pp/engine/cuda_image.hpp"
 #include "pp/util/error.hpp"
 
 namespace pp::engine {
@@ -51,5 +53,15 @@ PinnedBuffer& PinnedBuffer::operator=(PinnedBuffer&& o) noexcept {
   std::swap(count_, o.count_);
   return *this;
 }
+
+void cuda_resize_normalize(CudaBackend&, const ResizePlan&, const uint8_t*, int64_t, float*, float*) {
+  absent("cuda_resize_normalize");
+}
+void cuda_upload_async(CudaBackend&, void*, const void*, size_t) { absent("cuda_upload_async"); }
+
+CudaEvent::CudaEvent(CudaBackend& be) : be_(&be) { absent("CudaEvent"); }
+CudaEvent::~CudaEvent() = default;
+void CudaEvent::record() { absent("CudaEvent::record"); }
+void CudaEvent::wait() { absent("CudaEvent::wait"); }
 
 }  // namespace pp::engine

@@ -1,0 +1,182 @@
+// Image preprocessing kernels (pp/engine/cuda_image.hpp): the two passes of a
+// separable resize with the crop folded into the tap tables, plus the
+// asynchronous upload and event helpers the DevicePreprocessor needs.
+//
+// - Pass 1 (resize_rows_kernel): one block per (source row, image). The
+//   row's bytes are read once, coalesced (16- or 4-byte words when aligned),
+//   into shared memory; each thread then computes output columns of one
+//   channel from it and writes [images, 3, rows, out_w] floats, consecutive
+//   threads on consecutive columns (coalesced stores). Rows wider than the
+//   shared-memory budget are read from global memory instead.
+// - Pass 2 (resize_cols_kernel): one thread per output pixel, threads of a
+//   block on consecutive pixels of one plane, so the tap reads of the
+//   intermediate and the stores into the ViT input are coalesced; rounds to
+//   8-bit levels (when the plan says) and applies the channel's affine map.
+//
+// The per-pixel arithmetic is image_resize_pixel.hpp, shared with the host
+// reference. Every launch is checked with cudaGetLastError and throws
+// pp::Error naming the kernel; nothing here waits for the device or
+// allocates, so the two launches can be captured in a CUDA graph.
+
+#include <cuda_runtime.h>
+
+#include <climits>
+#include <cstdint>
+#include <string>
+
+#include "image_resize_pixel.hpp"
+#include "pp/engine/cuda_image.hpp"
+#include "pp/util/error.hpp"
+
+namespace pp::engine {
+
+namespace {
+
+void check(cudaError_t e, const std::string& call) {
+  if (e != cudaSuccess) {
+    throw Error("cuda: " + call + " failed: " + cudaGetErrorName(e) + " (" + cudaGetErrorString(e) + ")");
+  }
+}
+
+// The backend's device current for the duration of a call (as the backend's
+// own operators do).
+class DeviceScope {
+ public:
+  explicit DeviceScope(int device) {
+    int cur = -1;
+    check(cudaGetDevice(&cur), "cudaGetDevice");
+    if (cur != device) {
+      check(cudaSetDevice(device), "cudaSetDevice(" + std::to_string(device) + ")");
+      prev_ = cur;
+    }
+  }
+  ~DeviceScope() {
+    if (prev_ >= 0) cudaSetDevice(prev_);
+  }
+  DeviceScope(const DeviceScope&) = delete;
+  DeviceScope& operator=(const DeviceScope&) = delete;
+
+ private:
+  int prev_ = -1;
+};
+
+constexpr int kRowThreads = 256;
+constexpr int kPixelThreads = 256;
+constexpr int64_t kMaxSharedRow = 48 * 1024;  // bytes of dynamic shared memory without opting in
+constexpr int64_t kMaxGridY = 65535;
+
+// Copies `n` bytes from global `src` to shared `dst` with the block's
+// threads, in the widest words both alignments allow.
+__device__ __forceinline__ void load_row(uint8_t* dst, const uint8_t* src, int64_t n) {
+  const uintptr_t a = reinterpret_cast<uintptr_t>(src);
+  int64_t done = 0;
+  if ((a & 15) == 0) {
+    const int64_t words = n / 16;
+    const uint4* s = reinterpret_cast<const uint4*>(src);
+    uint4* d = reinterpret_cast<uint4*>(dst);
+    for (int64_t i = threadIdx.x; i < words; i += blockDim.x) d[i] = s[i];
+    done = words * 16;
+  } else if ((a & 3) == 0) {
+    const int64_t words = n / 4;
+    const uint32_t* s = reinterpret_cast<const uint32_t*>(src);
+    uint32_t* d = reinterpret_cast<uint32_t*>(dst);
+    for (int64_t i = threadIdx.x; i < words; i += blockDim.x) d[i] = s[i];
+    done = words * 4;
+  }
+  for (int64_t i = done + threadIdx.x; i < n; i += blockDim.x) dst[i] = src[i];
+}
+
+template <bool kShared>
+__global__ void resize_rows_kernel(ResizePlan p, const uint8_t* __restrict__ src, float* __restrict__ tmp) {
+  extern __shared__ __align__(16) uint8_t srow[];
+  const int64_t r = blockIdx.x;
+  const int64_t img = blockIdx.y;
+  const uint8_t* row = src + ((img * p.in_h + p.row0 + r) * p.in_w) * 3;
+  if (kShared) {
+    load_row(srow, row, p.in_w * 3);
+    __syncthreads();
+    row = srow;
+  }
+  const int64_t total = 3 * p.out_w;
+  for (int64_t t = threadIdx.x; t < total; t += blockDim.x) {
+    const int c = static_cast<int>(t / p.out_w);
+    const int64_t x = t - c * p.out_w;
+    const int sc = p.bgr ? 2 - c : c;
+    tmp[((img * 3 + c) * p.rows + r) * p.out_w + x] = image_detail::horizontal(p, row, sc, x);
+  }
+}
+
+__global__ void resize_cols_kernel(ResizePlan p, const float* __restrict__ tmp, float* __restrict__ dst) {
+  const int64_t pixels = p.out_h * p.out_w;
+  const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (i >= pixels) return;
+  const int64_t plane = blockIdx.y;  // image * 3 + channel
+  const int c = static_cast<int>(plane % 3);
+  const int64_t y = i / p.out_w, x = i - y * p.out_w;
+  dst[plane * pixels + i] = image_detail::vertical(p, tmp + plane * p.rows * p.out_w, c, y, x);
+}
+
+}  // namespace
+
+void cuda_resize_normalize(CudaBackend& be, const ResizePlan& plan, const uint8_t* src_device, int64_t images,
+                           float* tmp_device, float* dst_device) {
+  check_resize_plan(plan, images, "cuda_resize_normalize");
+  if (src_device == nullptr || tmp_device == nullptr || dst_device == nullptr) {
+    throw Error("cuda_resize_normalize: null image or buffer pointer");
+  }
+  if (images > kMaxGridY || images * 3 > kMaxGridY || plan.rows > INT_MAX) {
+    throw Error("cuda_resize_normalize: " + std::to_string(images) + " images of " + std::to_string(plan.rows) +
+                " rows exceed the grid (at most " + std::to_string(kMaxGridY / 3) + " images, " +
+                std::to_string(INT_MAX) + " rows)");
+  }
+  const int64_t blocks = (plan.out_h * plan.out_w + kPixelThreads - 1) / kPixelThreads;
+  if (blocks > INT_MAX) throw Error("cuda_resize_normalize: output " + std::to_string(plan.out_h) + "x" +
+                                    std::to_string(plan.out_w) + " exceeds the grid");
+  DeviceScope ds(be.device());
+  cudaStream_t stream = static_cast<cudaStream_t>(be.stream());
+  const dim3 rows_grid(static_cast<unsigned>(plan.rows), static_cast<unsigned>(images));
+  const int64_t row_bytes = plan.in_w * 3;
+  if (row_bytes <= kMaxSharedRow) {
+    resize_rows_kernel<true><<<rows_grid, kRowThreads, static_cast<size_t>(row_bytes), stream>>>(plan, src_device,
+                                                                                                 tmp_device);
+    check(cudaGetLastError(), "resize_rows_kernel launch (shared row)");
+  } else {
+    resize_rows_kernel<false><<<rows_grid, kRowThreads, 0, stream>>>(plan, src_device, tmp_device);
+    check(cudaGetLastError(), "resize_rows_kernel launch (global row)");
+  }
+  const dim3 cols_grid(static_cast<unsigned>(blocks), static_cast<unsigned>(images * 3));
+  resize_cols_kernel<<<cols_grid, kPixelThreads, 0, stream>>>(plan, tmp_device, dst_device);
+  check(cudaGetLastError(), "resize_cols_kernel launch");
+}
+
+void cuda_upload_async(CudaBackend& be, void* dst_device, const void* src_host, size_t bytes) {
+  if (bytes == 0) return;
+  DeviceScope ds(be.device());
+  check(cudaMemcpyAsync(dst_device, src_host, bytes, cudaMemcpyHostToDevice, static_cast<cudaStream_t>(be.stream())),
+        "cudaMemcpyAsync(" + std::to_string(bytes) + " bytes, host to device)");
+}
+
+CudaEvent::CudaEvent(CudaBackend& be) : be_(&be) {
+  DeviceScope ds(be.device());
+  cudaEvent_t e = nullptr;
+  check(cudaEventCreateWithFlags(&e, cudaEventDisableTiming), "cudaEventCreateWithFlags");
+  event_ = e;
+}
+
+CudaEvent::~CudaEvent() {
+  if (event_ != nullptr) cudaEventDestroy(static_cast<cudaEvent_t>(event_));
+}
+
+void CudaEvent::record() {
+  DeviceScope ds(be_->device());
+  check(cudaEventRecord(static_cast<cudaEvent_t>(event_), static_cast<cudaStream_t>(be_->stream())),
+        "cudaEventRecord");
+  recorded_ = true;
+}
+
+void CudaEvent::wait() {
+  if (!recorded_) return;
+  check(cudaEventSynchronize(static_cast<cudaEvent_t>(event_)), "cudaEventSynchronize");
+}
+
+}  // namespace pp::engine
