@@ -4,6 +4,7 @@
 #include <cmath>
 #include <filesystem>
 
+#include "preprocess_detail.hpp"
 #include "pp/engine/json_config.hpp"
 #include "pp/util/checksum.hpp"
 #include "pp/util/error.hpp"
@@ -160,14 +161,9 @@ uint64_t Preprocessor::fingerprint() const noexcept {
 }
 
 void Preprocessor::run(const uint8_t* image, int64_t h, int64_t w, ChannelOrder order, float* dst) {
-  if (h <= 0 || w <= 0) throw Error("preprocess: empty image " + std::to_string(h) + "x" + std::to_string(w));
+  detail::check_input(config_, h, w);
   const auto [rh, rw] = config_.resized_size(h, w);
   const auto [oh, ow] = config_.output_size(h, w);
-  if (rh < oh || rw < ow) {
-    throw Error("preprocess: image " + std::to_string(h) + "x" + std::to_string(w) + " resizes to " +
-                std::to_string(rh) + "x" + std::to_string(rw) + ", smaller than the crop " + std::to_string(oh) + "x" +
-                std::to_string(ow));
-  }
   // HWC bytes -> RGB float planes (0..255).
   if (planes_.size() < static_cast<size_t>(3 * h * w)) planes_.resize(static_cast<size_t>(3 * h * w));
   const int r_src = order == ChannelOrder::kRGB ? 0 : 2, b_src = 2 - r_src;
@@ -182,11 +178,7 @@ void Preprocessor::run(const uint8_t* image, int64_t h, int64_t w, ChannelOrder 
     auto key = std::make_pair(h, w);
     auto it = resamplers_.find(key);
     if (it == resamplers_.end()) {
-      auto spec = engine::resample_to_size(rh, rw, config_.antialias || config_.bilinear);
-      spec.bilinear = config_.bilinear;
-      it = resamplers_
-               .emplace(key, engine::BicubicResampler(h, w, spec, 3))
-               .first;
+      it = resamplers_.emplace(key, engine::BicubicResampler(h, w, detail::resample_spec(config_, rh, rw), 3)).first;
     }
     if (resized_.size() < static_cast<size_t>(3 * rh * rw)) resized_.resize(static_cast<size_t>(3 * rh * rw));
     it->second.run(P, 3, resized_.data());
@@ -195,8 +187,8 @@ void Preprocessor::run(const uint8_t* image, int64_t h, int64_t w, ChannelOrder 
   // HF center_crop: top = (h - crop) // 2, left = (w - crop) // 2.
   const int64_t top = (rh - oh) / 2, left = (rw - ow) / 2;
   for (int c = 0; c < 3; ++c) {
-    const float scale = static_cast<float>(config_.rescale / (config_.normalize ? config_.std[c] : 1.0));
-    const float shift = static_cast<float>(config_.normalize ? config_.mean[c] / config_.std[c] : 0.0);
+    float scale = 1.0f, shift = 0.0f;
+    detail::channel_affine(config_, c, &scale, &shift);
     for (int64_t y = 0; y < oh; ++y) {
       const float* row = src + (c * rh + top + y) * rw + left;
       float* out = dst + (c * oh + y) * ow;
