@@ -45,6 +45,10 @@ target_link_libraries(pp_dds_bench PRIVATE pp_tool_common)
 add_executable(pp_bench_encoder bench/encoder_bench.cpp)
 target_link_libraries(pp_bench_encoder PRIVATE pp::models pp::engine pp::util pp::warnings)
 
+# Preprocessing of a camera frame to the ViT input: CPU, and GPU with --backend cuda.
+add_executable(pp_bench_preprocess bench/preprocess_bench.cpp)
+target_link_libraries(pp_bench_preprocess PRIVATE pp::vision pp::engine pp::util pp::warnings)
+
 add_executable(pp_encode encode/pp_encode.cpp)
 target_link_libraries(pp_encode PRIVATE pp::models pp::vision pp::engine pp::opencv pp::util pp::warnings)
 
