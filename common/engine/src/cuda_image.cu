@@ -4,9 +4,9 @@
 //
 // - Pass 1 (resize_rows_kernel): one block per (source row, image). The
 //   row's bytes are read once, coalesced (16- or 4-byte words when aligned),
-//   into shared memory; each thread then computes output columns of one
-//   channel from it and writes [images, 3, rows, out_w] floats, consecutive
-//   threads on consecutive columns (coalesced stores). Rows wider than the
+//   into shared memory; the threads then compute the output columns of each
+//   channel in turn from it and write [images, 3, rows, out_w] floats,
+//   consecutive threads on consecutive columns (coalesced stores). Rows wider than the
 //   shared-memory budget are read from global memory instead.
 // - Pass 2 (resize_cols_kernel): one thread per output pixel, threads of a
 //   block on consecutive pixels of one plane, so the tap reads of the
@@ -92,27 +92,26 @@ __global__ void resize_rows_kernel(ResizePlan p, const uint8_t* __restrict__ src
   const int64_t r = blockIdx.x;
   const int64_t img = blockIdx.y;
   const uint8_t* row = src + ((img * p.in_h + p.row0 + r) * p.in_w) * 3;
-  if (kShared) {
+  if constexpr (kShared) {
     load_row(srow, row, p.in_w * 3);
     __syncthreads();
     row = srow;
   }
-  const int64_t total = 3 * p.out_w;
-  for (int64_t t = threadIdx.x; t < total; t += blockDim.x) {
-    const int c = static_cast<int>(t / p.out_w);
-    const int64_t x = t - c * p.out_w;
+  for (int c = 0; c < 3; ++c) {
     const int sc = p.bgr ? 2 - c : c;
-    tmp[((img * 3 + c) * p.rows + r) * p.out_w + x] = image_detail::horizontal(p, row, sc, x);
+    float* out = tmp + ((img * 3 + c) * p.rows + r) * p.out_w;
+    for (int64_t x = threadIdx.x; x < p.out_w; x += blockDim.x) out[x] = image_detail::horizontal(p, row, sc, x);
   }
 }
 
 __global__ void resize_cols_kernel(ResizePlan p, const float* __restrict__ tmp, float* __restrict__ dst) {
-  const int64_t pixels = p.out_h * p.out_w;
-  const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  // 32-bit index math: the host checks out_h * out_w <= INT_MAX.
+  const int pixels = static_cast<int>(p.out_h * p.out_w), ow = static_cast<int>(p.out_w);
+  const int i = static_cast<int>(blockIdx.x * blockDim.x + threadIdx.x);
   if (i >= pixels) return;
   const int64_t plane = blockIdx.y;  // image * 3 + channel
-  const int c = static_cast<int>(plane % 3);
-  const int64_t y = i / p.out_w, x = i - y * p.out_w;
+  const int c = static_cast<int>(blockIdx.y % 3);
+  const int y = i / ow, x = i - y * ow;
   dst[plane * pixels + i] = image_detail::vertical(p, tmp + plane * p.rows * p.out_w, c, y, x);
 }
 
@@ -129,9 +128,11 @@ void cuda_resize_normalize(CudaBackend& be, const ResizePlan& plan, const uint8_
                 " rows exceed the grid (at most " + std::to_string(kMaxGridY / 3) + " images, " +
                 std::to_string(INT_MAX) + " rows)");
   }
+  if (plan.out_h * plan.out_w > INT_MAX - kPixelThreads) {
+    throw Error("cuda_resize_normalize: output " + std::to_string(plan.out_h) + "x" + std::to_string(plan.out_w) +
+                " has more pixels than the columns kernel indexes (int32)");
+  }
   const int64_t blocks = (plan.out_h * plan.out_w + kPixelThreads - 1) / kPixelThreads;
-  if (blocks > INT_MAX) throw Error("cuda_resize_normalize: output " + std::to_string(plan.out_h) + "x" +
-                                    std::to_string(plan.out_w) + " exceeds the grid");
   DeviceScope ds(be.device());
   cudaStream_t stream = static_cast<cudaStream_t>(be.stream());
   const dim3 rows_grid(static_cast<unsigned>(plan.rows), static_cast<unsigned>(images));
