@@ -20,6 +20,7 @@
 #include "pp/engine/cuda_backend.hpp"
 #include "pp/log/log.hpp"
 #include "pp/models/vit.hpp"
+#include "pp/vision/device_preprocess.hpp"
 #include "pp/msgs/sample.hpp"
 #include "pp/msgs/tensor.hpp"
 #include "pp/msgs/types.hpp"
@@ -38,6 +39,10 @@ struct LoadedEncoder {
   std::unique_ptr<engine::Backend> backend;
   std::unique_ptr<models::VisionEncoder> model;
   std::unique_ptr<vision::Preprocessor> preprocess;
+  // On a CUDA backend with preprocess_on_device: the same preprocessing on
+  // the GPU, writing into the model's input buffer.
+  std::unique_ptr<vision::DevicePreprocessor> device_preprocess;
+  std::vector<const uint8_t*> images;  // per view of a batch, for device_preprocess
   std::string model_dir, encoder_id;
   uint64_t fingerprint = 0;
   int64_t image_h = 0, image_w = 0;
@@ -178,7 +183,22 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, con
   // Buffers for the worst case (all views), once.
   const size_t V = static_cast<size_t>(views);
   const size_t n_pixels = V * 3 * static_cast<size_t>(e->image_h * e->image_w);
-  if (e->backend->host_memory()) {
+  e->images.reserve(V);
+  if (!e->backend->host_memory() && enc.preprocess_on_device()) {
+    // Tables of every camera size built and uploaded now, not at the first frame.
+    auto* cuda = dynamic_cast<engine::CudaBackend*>(e->backend.get());
+    if (cuda == nullptr) throw ConfigError("encoder.preprocess_on_device: needs the cuda backend");
+    e->device_preprocess = std::make_unique<vision::DevicePreprocessor>(pc, *cuda);
+    std::set<std::pair<int64_t, int64_t>> sizes;
+    for (const auto& cell : cfg.cells())
+      for (const auto& cam : cell.cameras()) sizes.emplace(cam.height(), cam.width());
+    for (const auto& [h, w] : sizes) {
+      const std::vector<uint8_t> blank(static_cast<size_t>(h * w * 3), 0);
+      const uint8_t* img = blank.data();
+      e->device_preprocess->run(&img, 1, h, w, vision::ChannelOrder::kRGB, e->model->input_buffer());
+      e->backend->synchronize();
+    }
+  } else if (e->backend->host_memory()) {
     e->host_pixels.assign(n_pixels, 0.0f);
     e->pixels = e->host_pixels.data();
   } else {
@@ -189,9 +209,16 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, con
   e->load_ns = mono_ns() - t_load;
   if (keep_going && !keep_going()) throw Error("cancelled");
   if (on_warming) on_warming();
-  // Warm-up: one forward pass of the full batch (page faults, scratch).
+  // Warm-up: the full batch (page faults, scratch; on a device backend a
+  // second pass records its graph, so the first frame replays it).
   const int64_t t_warm = mono_ns();
-  e->model->forward(e->pixels, static_cast<int64_t>(V), e->image_h, e->image_w);
+  for (int pass = 0; pass < (e->backend->host_memory() ? 1 : 2); ++pass) {
+    if (e->device_preprocess) {
+      e->model->forward_input(static_cast<int64_t>(V), e->image_h, e->image_w);
+    } else {
+      e->model->forward(e->pixels, static_cast<int64_t>(V), e->image_h, e->image_w);
+    }
+  }
   e->warm_ns = mono_ns() - t_warm;
   const int64_t D = e->model->config().hidden;
   spdlog::info("loaded {} ({}, {} layers, D={}, {} prefix tokens) from {} in {:.0f} ms, warmed in {:.0f} ms, fingerprint {:016x}",
@@ -667,13 +694,38 @@ int EncoderService::run() {
         if (!c->ready) continue;
         for (size_t v = 0; v < c->views; ++v, ++b) {
           const Frame& f = c->frames[v];
-          e.preprocess->run(f.pixels.data(), f.height, f.width, f.order, e.pixels + b * plane);
+          if (!e.device_preprocess) e.preprocess->run(f.pixels.data(), f.height, f.width, f.order, e.pixels + b * plane);
           c->capture_ns[v] = f.capture_ns;
         }
       }
+      if (e.device_preprocess) {
+        // On the GPU, into the model's input: one call per run of views of
+        // the same size and channel order (the kernels follow on the stream
+        // the forward pass runs on).
+        e.images.clear();
+        const Frame* run0 = nullptr;
+        size_t first = 0;
+        auto flush = [&] {
+          if (e.images.empty()) return;
+          e.device_preprocess->run(e.images.data(), static_cast<int64_t>(e.images.size()), run0->height, run0->width,
+                                   run0->order, e.model->input_buffer() + first * plane);
+          first += e.images.size();
+          e.images.clear();
+        };
+        for (auto& c : m.cells) {
+          if (!c->ready) continue;
+          for (const Frame& f : c->frames) {
+            if (run0 != nullptr && (f.height != run0->height || f.width != run0->width || f.order != run0->order)) flush();
+            if (e.images.empty()) run0 = &f;
+            e.images.push_back(f.pixels.data());
+          }
+        }
+        flush();
+      }
       const int64_t t_enc = mono_ns();
       const int64_t enc_start_wall = wall_ns();
-      const auto out = e.model->forward(e.pixels, static_cast<int64_t>(B), e.image_h, e.image_w);
+      const auto out = e.device_preprocess ? e.model->forward_input(static_cast<int64_t>(B), e.image_h, e.image_w)
+                                           : e.model->forward(e.pixels, static_cast<int64_t>(B), e.image_h, e.image_w);
       const int64_t enc_end_wall = wall_ns();
       m.lat_preprocess.record(t_enc - t_pre);
       m.lat_encode.record(mono_ns() - t_enc);
