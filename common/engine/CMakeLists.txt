@@ -14,12 +14,18 @@ find_library(PP_OPENBLAS_LIB openblas PATHS /usr/lib/x86_64-linux-gnu/openblas-o
   /usr/lib/aarch64-linux-gnu/openblas-openmp NO_DEFAULT_PATH REQUIRED)
 
 add_library(pp_engine STATIC src/tensor.cpp src/safetensors.cpp src/json_config.cpp src/interpolate.cpp
-  src/cpu_backend.cpp src/backend_select.cpp)
+  src/cpu_backend.cpp src/backend_select.cpp src/graph_cache.cpp)
 add_library(pp::engine ALIAS pp_engine)
 target_include_directories(pp_engine PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_include_directories(pp_engine PRIVATE ${PP_OPENBLAS_INCLUDE})
 target_link_libraries(pp_engine PUBLIC pp::util OpenMP::OpenMP_CXX ${PP_OPENBLAS_LIB}
   PRIVATE Eigen3::Eigen nlohmann_json::nlohmann_json pp::warnings)
+# GraphCache logs a failed recording with spdlog; the engine-only build (no
+# spdlog there, PP_ENGINE_ONLY) writes that line to stderr instead.
+if(TARGET spdlog::spdlog)
+  target_link_libraries(pp_engine PRIVATE spdlog::spdlog)
+  target_compile_definitions(pp_engine PRIVATE PP_ENGINE_HAVE_SPDLOG=1)
+endif()
 
 # The CUDA backend (pp/engine/cuda_backend.hpp) when the toolkit was found
 # (top-level PP_CUDA), else the entry points that say "built without CUDA".

@@ -13,6 +13,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <utility>
@@ -85,6 +86,14 @@ class Buffer {
   std::shared_ptr<void> owner_;
 };
 
+/// A recorded sequence of operators that a backend can replay (a CUDA
+/// graph on the CUDA backend). Opaque; made by Backend::record(), replayed
+/// by the same backend's replay(), destroyed like any object.
+class Graph {
+ public:
+  virtual ~Graph() = default;
+};
+
 class Backend {
  public:
   virtual ~Backend() = default;
@@ -120,6 +129,32 @@ class Backend {
   /// Waits for every operator enqueued so far (a no-op on the CPU, whose
   /// operators return when done); throws pp::Error on a failed kernel.
   virtual void synchronize() = 0;
+
+  /// Records the operators `enqueue` issues on this backend, without
+  /// running them, into a graph that replay() runs again and again (one
+  /// launch for the whole sequence). Returns nullptr when this backend has
+  /// no graphs: then nothing was recorded and nothing ran (the default; the
+  /// CPU backend). Contract of `enqueue`:
+  /// - it may call operators only (linear ... patch_embed): no allocate,
+  ///   upload, upload_bytes, download, synchronize, reserve_*, prepare_weight
+  ///   (a backend refuses them while recording, with pp::Error);
+  /// - every pointer and every scalar it passes is baked into the graph: a
+  ///   graph is valid only while the buffers it names live, and it computes
+  ///   with the host values (sizes, offsets, eps, masks, ...) it was recorded
+  ///   with, reading whatever those buffers hold at replay time;
+  /// - what an operator does lazily on first use (the CUDA backend's
+  ///   reduced-precision weight copies, scratch growth) must have happened
+  ///   already: run the same sequence once eagerly first (GraphCache does).
+  /// Throws pp::Error when `enqueue` throws or recording fails (naming the
+  /// call and the reason); nothing ran then either.
+  virtual std::unique_ptr<Graph> record(const std::function<void()>& enqueue) {
+    (void)enqueue;
+    return nullptr;
+  }
+  /// Enqueues graph `g` (recorded by this backend's record()) after the work
+  /// enqueued before it, like one operator. The default throws pp::Error
+  /// (a backend without graphs never made one).
+  virtual void replay(Graph& g);
 
   /// Reserves scratch for attention over up to `max_tokens` keys with
   /// `max_heads` x `max_batch` (batch, head) pairs. Call at load.
