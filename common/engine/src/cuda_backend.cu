@@ -17,13 +17,25 @@
 //
 // Every CUDA and cuBLAS call is checked; failures throw pp::Error naming the
 // call. Operators enqueue on the backend's stream and never wait for it.
+//
+// Graphs (Backend::record / replay): stream capture of the operators into a
+// CUDA graph, instantiated once, launched per replay. Every operator is
+// capture-safe: kernel launches, cublasGemmEx with the workspace set at
+// construction (cuBLAS then allocates nothing), cudaMemcpyAsync /
+// cudaMemset2DAsync device to device; nothing synchronises. What is not
+// (the first conversion of a weight to fp16/bf16, growing the converted-input
+// scratch, copies to and from the host, synchronize, allocate) is refused
+// while recording with a pp::Error that says so. A grown scratch keeps the
+// old one alive until the backend goes, since recorded graphs still name it.
 
 #include <cublas_v2.h>
+#include <cudaTypedefs.h>  // PFN_cuCtxGetCurrent (the driver API is found at run time, not linked)
 #include <cuda_bf16.h>
 #include <cuda_fp16.h>
 #include <cuda_runtime.h>
 
 #include <algorithm>
+#include <atomic>
 #include <climits>
 #include <cmath>
 #include <cstdint>
@@ -33,6 +45,7 @@
 #include <type_traits>
 #include <unordered_map>
 #include <utility>
+#include <vector>
 
 #include "pp/engine/cuda_backend.hpp"
 #include "pp/util/error.hpp"
@@ -69,16 +82,53 @@ int to_int(int64_t v, const char* what) {
   return static_cast<int>(v);
 }
 
+// Whether the calling thread has a current CUDA context, i.e. has chosen a
+// device (cudaSetDevice, or a runtime call that made one current). The
+// runtime cannot tell: cudaGetDevice reads 0 on a thread that chose none.
+// The driver's cuCtxGetCurrent can; it is looked up at run time, because
+// linking libcuda would make every binary need a GPU driver just to start.
+// Unknown (no such entry point): true, so the caller restores as before.
+bool thread_has_context() noexcept {
+  static const PFN_cuCtxGetCurrent_v4000 get = [] {
+    void* fn = nullptr;
+    cudaDriverEntryPointQueryResult found{};
+    if (cudaGetDriverEntryPointByVersion("cuCtxGetCurrent", &fn, 4000, cudaEnableDefault, &found) != cudaSuccess ||
+        found != cudaDriverEntryPointSuccess) {
+      cudaGetLastError();
+      fn = nullptr;
+    }
+    return reinterpret_cast<PFN_cuCtxGetCurrent_v4000>(fn);
+  }();
+  if (get == nullptr) return true;
+  CUcontext ctx = nullptr;
+  return get(&ctx) == CUDA_SUCCESS && ctx != nullptr;
+}
+
 // Makes the backend's device current for the duration of an operator (a
-// thread may drive backends on several devices).
+// thread may drive backends on several devices), then restores the device
+// the thread had chosen before. A thread that had chosen none keeps the
+// backend's: "restoring" device 0 there would create a context on device 0
+// (memory, a process on that GPU) that nobody asked for. `nothrow`: for
+// destructors, errors are ignored.
 class DeviceScope {
  public:
-  explicit DeviceScope(int device) {
+  explicit DeviceScope(int device, bool nothrow = false) {
     int cur = -1;
-    PP_CHECK(cudaGetDevice(&cur));
+    const cudaError_t e = cudaGetDevice(&cur);
+    if (e != cudaSuccess) {
+      if (!nothrow) throw_cuda(e, "cudaGetDevice");
+      cudaGetLastError();
+      return;
+    }
     if (cur != device) {
-      PP_CHECK(cudaSetDevice(device));
-      prev_ = cur;
+      const bool had_device = thread_has_context();
+      const cudaError_t s = cudaSetDevice(device);
+      if (s != cudaSuccess) {
+        if (!nothrow) throw_cuda(s, "cudaSetDevice");
+        cudaGetLastError();
+        return;
+      }
+      if (had_device) prev_ = cur;
     }
   }
   ~DeviceScope() {
@@ -94,9 +144,14 @@ class DeviceScope {
 // ------------------------------------------------------------------ allocations
 // Every live DeviceBuffer with a generation number, so that the weight cache
 // of the fp16/bf16 paths can tell a weight from a new allocation that
-// reuses its address (cudaMalloc hands freed addresses out again).
+// reuses its address (cudaMalloc hands freed addresses out again), and
+// learns which buffers were freed, to drop their converted copies.
 class Allocations {
  public:
+  // A weight cache's inbox: generations of the buffers freed since it last looked.
+  struct Listener {
+    std::vector<uint64_t> freed;
+  };
   static Allocations& get() {
     static Allocations a;
     return a;
@@ -107,7 +162,25 @@ class Allocations {
   }
   void remove(const void* p) {
     std::lock_guard<std::mutex> lock(mu_);
-    live_.erase(reinterpret_cast<uintptr_t>(p));
+    auto it = live_.find(reinterpret_cast<uintptr_t>(p));
+    if (it == live_.end()) return;
+    for (Listener* l : listeners_) l->freed.push_back(it->second.generation);
+    live_.erase(it);
+  }
+  void subscribe(Listener* l) {
+    std::lock_guard<std::mutex> lock(mu_);
+    listeners_.push_back(l);
+  }
+  void unsubscribe(Listener* l) noexcept {
+    std::lock_guard<std::mutex> lock(mu_);
+    listeners_.erase(std::remove(listeners_.begin(), listeners_.end(), l), listeners_.end());
+  }
+  // Swaps the generations freed since the last call into `out` (cleared
+  // first); no allocation when nothing was freed.
+  void take_freed(Listener* l, std::vector<uint64_t>& out) {
+    out.clear();
+    std::lock_guard<std::mutex> lock(mu_);
+    if (!l->freed.empty()) out.swap(l->freed);
   }
   // Generation of the live DeviceBuffer holding p, 0 when none does (memory
   // allocated otherwise). No allocation.
@@ -127,8 +200,35 @@ class Allocations {
   };
   std::mutex mu_;
   std::map<uintptr_t, Entry> live_;
+  std::vector<Listener*> listeners_;
   uint64_t next_ = 1;
 };
+
+// ------------------------------------------------------------------ graphs
+
+// An instantiated CUDA graph of one backend (its id: a backend made later at
+// the same address is another backend).
+class CudaGraph final : public Graph {
+ public:
+  CudaGraph(cudaGraphExec_t exec, int device, uint64_t owner, uint64_t epoch) noexcept
+      : exec_(exec), device_(device), owner_(owner), epoch_(epoch) {}
+  ~CudaGraph() override {
+    DeviceScope ds(device_, true);  // the exec belongs to that device's context
+    cudaGraphExecDestroy(exec_);
+  }
+  CudaGraph(const CudaGraph&) = delete;
+  CudaGraph& operator=(const CudaGraph&) = delete;
+  cudaGraphExec_t exec() const noexcept { return exec_; }
+  uint64_t owner() const noexcept { return owner_; }
+  uint64_t epoch() const noexcept { return epoch_; }
+
+ private:
+  cudaGraphExec_t exec_;
+  int device_;
+  uint64_t owner_, epoch_;
+};
+
+std::atomic<uint64_t> next_backend_id{1};
 
 // ------------------------------------------------------------------ element math
 
@@ -586,12 +686,14 @@ class CudaBackendImpl final : public CudaBackend {
   void* stream() const noexcept override { return stream_; }
 
   void synchronize() override {
+    not_recording("synchronize");
     DeviceScope ds(device_);
     PP_CHECK(cudaStreamSynchronize(stream_));
   }
 
   bool host_memory() const noexcept override { return false; }
   Buffer allocate(int64_t n) override {
+    not_recording("allocate");
     DeviceScope ds(device_);
     auto owner = std::make_shared<DeviceBuffer>(n > 0 ? n : 1);
     float* p = owner->data();
@@ -607,12 +709,14 @@ class CudaBackendImpl final : public CudaBackend {
     download_bytes(dst, src, static_cast<size_t>(n) * sizeof(float));
   }
   void upload_bytes(void* dst, const void* src, size_t bytes) override {
+    not_recording("upload");
     if (bytes == 0) return;
     DeviceScope ds(device_);
     PP_CHECK(cudaMemcpyAsync(dst, src, bytes, cudaMemcpyHostToDevice, stream_));
     PP_CHECK(cudaStreamSynchronize(stream_));
   }
   void download_bytes(void* dst, const void* src, size_t bytes) override {
+    not_recording("download");
     if (bytes == 0) return;
     DeviceScope ds(device_);
     PP_CHECK(cudaMemcpyAsync(dst, src, bytes, cudaMemcpyDeviceToHost, stream_));
@@ -622,6 +726,7 @@ class CudaBackendImpl final : public CudaBackend {
   // The flash kernels keep scores on chip: attention needs no scratch, and
   // its size limits are the grid's (checked per call).
   void reserve_attention(int64_t max_batch, int64_t max_heads, int64_t max_tokens) override {
+    not_recording("reserve_attention");
     if (max_batch > kMaxGridY || max_heads > kMaxGridY) {
       throw Error("cuda reserve_attention: batch " + std::to_string(max_batch) + " / heads " +
                   std::to_string(max_heads) + " exceed the grid limit 65535");
@@ -630,22 +735,78 @@ class CudaBackendImpl final : public CudaBackend {
   }
 
   void reserve_linear(int64_t max_rows, int64_t max_k) override {
+    not_recording("reserve_linear");
     if (!reduced()) return;
     DeviceScope ds(device_);
     ensure_xconv(max_rows * max_k);
   }
 
   void prepare_weight(const float* W, int64_t N, int64_t K) override {
+    not_recording("prepare_weight");
     if (!reduced()) return;
     DeviceScope ds(device_);
     reduced_weight(W, N, K);
   }
 
   void clear_weight_cache() override {
+    not_recording("clear_weight_cache");
+    if (weights_.empty()) return;
     DeviceScope ds(device_);
     PP_CHECK(cudaStreamSynchronize(stream_));
     for (auto& [w, c] : weights_) PP_CHECK(cudaFree(c.ptr));
     weights_.clear();
+    ++cache_epoch_;  // graphs recorded before read the freed copies
+  }
+
+  std::unique_ptr<Graph> record(const std::function<void()>& enqueue) override {
+    not_recording("record (recordings do not nest)");
+    DeviceScope ds(device_);
+    PP_CHECK(cudaStreamBeginCapture(stream_, cudaStreamCaptureModeThreadLocal));
+    capturing_ = true;
+    std::string failed;
+    try {
+      enqueue();
+    } catch (const std::exception& e) {
+      failed = e.what();
+    } catch (...) {
+      failed = "an exception that is not a std::exception";
+    }
+    capturing_ = false;
+    // The capture always ends, also after a failure (the stream leaves capture mode).
+    cudaGraph_t graph = nullptr;
+    const cudaError_t end = cudaStreamEndCapture(stream_, &graph);
+    if (!failed.empty() || end != cudaSuccess) {
+      if (graph != nullptr) cudaGraphDestroy(graph);
+      cudaGetLastError();  // capture errors are not sticky: leave none for the next checked call
+      std::string msg = "cuda record: nothing was recorded or run: ";
+      if (!failed.empty()) msg += "an operator failed while recording: " + failed;
+      if (end != cudaSuccess) {
+        msg += std::string(failed.empty() ? "" : "; ") + "cudaStreamEndCapture failed: " + cudaGetErrorName(end) +
+               " (" + cudaGetErrorString(end) + ")";
+      }
+      throw Error(msg);
+    }
+    cudaGraphExec_t exec = nullptr;
+    const cudaError_t inst = cudaGraphInstantiate(&exec, graph, 0);
+    cudaGraphDestroy(graph);
+    if (inst != cudaSuccess) {
+      cudaGetLastError();
+      throw_cuda(inst, "cudaGraphInstantiate (cuda record)");
+    }
+    recorded_any_ = true;
+    return std::make_unique<CudaGraph>(exec, device_, id_, cache_epoch_);
+  }
+
+  void replay(Graph& g) override {
+    not_recording("replay");
+    auto* cg = dynamic_cast<CudaGraph*>(&g);
+    if (cg == nullptr || cg->owner() != id_) throw Error("cuda replay: the graph was not recorded by this backend");
+    if (cg->epoch() != cache_epoch_) {
+      throw Error("cuda replay: the graph was recorded before clear_weight_cache() freed the reduced-precision "
+                  "weights it reads; record it again");
+    }
+    DeviceScope ds(device_);
+    PP_CHECK(cudaGraphLaunch(cg->exec(), stream_));
   }
 
   void linear(const float* x, int64_t M, int64_t K, int64_t ldx, const float* W, const float* b, int64_t N, float* y,
@@ -840,36 +1001,81 @@ class CudaBackendImpl final : public CudaBackend {
     // Kernels of this binary must exist for the device.
     cudaFuncAttributes attr{};
     PP_CHECK(cudaFuncGetAttributes(&attr, probe_kernel));
+    if (reduced()) {
+      Allocations::get().subscribe(&freed_);
+      subscribed_ = true;
+    }
   }
 
   void release() noexcept {
-    int cur = -1;
-    if (cudaGetDevice(&cur) == cudaSuccess && cur != device_) cudaSetDevice(device_);
+    if (subscribed_) Allocations::get().unsubscribe(&freed_);
+    subscribed_ = false;
+    DeviceScope ds(device_, true);
     if (stream_ != nullptr) cudaStreamSynchronize(stream_);
     for (auto& [w, c] : weights_) cudaFree(c.ptr);
     weights_.clear();
     if (xconv_ != nullptr) cudaFree(xconv_);
     xconv_ = nullptr;
+    for (void* p : retired_) cudaFree(p);
+    retired_.clear();
     if (handle_ != nullptr) cublasDestroy(handle_);
     handle_ = nullptr;
     if (workspace_ != nullptr) cudaFree(workspace_);
     workspace_ = nullptr;
     if (stream_ != nullptr) cudaStreamDestroy(stream_);
     stream_ = nullptr;
-    if (cur >= 0 && cur != device_) cudaSetDevice(cur);
   }
 
-  // Grows the converted-input scratch to `count` reduced values (waits for
-  // the stream first: queued products may still read the old one).
+  // Operators only while recording (Backend::record's contract).
+  void not_recording(const char* what) const {
+    if (capturing_) {
+      throw Error(std::string("cuda ") + what +
+                  ": not allowed while recording a graph (inside Backend::record only operators may be called)");
+    }
+  }
+
+  // Grows the converted-input scratch to `count` reduced values. Once a
+  // graph was recorded the old one is kept until the backend goes (graphs
+  // name it); before, it is freed after the work queued on it.
   void ensure_xconv(int64_t count) {
     const size_t bytes = static_cast<size_t>(std::max<int64_t>(count, 0)) * reduced_bytes();
     if (bytes <= xconv_bytes_) return;
-    PP_CHECK(cudaStreamSynchronize(stream_));
-    if (xconv_ != nullptr) PP_CHECK(cudaFree(xconv_));
-    xconv_ = nullptr;
-    xconv_bytes_ = 0;
-    PP_CHECK(cudaMalloc(&xconv_, bytes));
+    if (capturing_) {
+      throw Error("cuda linear: the converted-input scratch must grow to " + std::to_string(bytes) +
+                  " bytes, which allocates and cannot be recorded; run the sequence once eagerly first, or "
+                  "reserve_linear() at load");
+    }
+    if (xconv_ != nullptr && !recorded_any_) {
+      PP_CHECK(cudaStreamSynchronize(stream_));  // queued products may still read it
+      PP_CHECK(cudaFree(xconv_));
+      xconv_ = nullptr;
+      xconv_bytes_ = 0;
+    }
+    void* p = nullptr;
+    PP_CHECK(cudaMalloc(&p, bytes));
+    if (xconv_ != nullptr) retired_.push_back(xconv_);
+    xconv_ = p;
     xconv_bytes_ = bytes;
+  }
+
+  // Drops the converted copies of weights whose DeviceBuffer was freed since
+  // the last call (not while recording: freeing waits for the device).
+  void evict_freed() {
+    if (capturing_) return;
+    Allocations::get().take_freed(&freed_, freed_now_);
+    if (freed_now_.empty()) return;
+    bool synced = false;
+    for (auto it = weights_.begin(); it != weights_.end();) {
+      const uint64_t g = it->second.generation;
+      if (g != 0 && std::find(freed_now_.begin(), freed_now_.end(), g) != freed_now_.end()) {
+        if (!synced) PP_CHECK(cudaStreamSynchronize(stream_));  // queued products may still read it
+        synced = true;
+        PP_CHECK(cudaFree(it->second.ptr));
+        it = weights_.erase(it);
+      } else {
+        ++it;
+      }
+    }
   }
 
   template <class T>
@@ -890,11 +1096,19 @@ class CudaBackendImpl final : public CudaBackend {
   // DeviceBuffer than when cached (freed and reallocated at the same
   // address) or the size differs.
   const void* reduced_weight(const float* W, int64_t N, int64_t K) {
+    evict_freed();
     const int64_t count = N * K;
     const uint64_t generation = Allocations::get().generation(W);
     auto it = weights_.find(W);
+    if (it != weights_.end() && it->second.count == count && it->second.generation == generation) {
+      return it->second.ptr;
+    }
+    if (capturing_) {
+      throw Error(std::string("cuda linear: weight [") + std::to_string(N) + ", " + std::to_string(K) + "] has no " +
+                  to_string(precision_) + " copy yet; converting it allocates, which cannot be recorded: run the "
+                  "sequence once eagerly first, or prepare_weight() it at load");
+    }
     if (it != weights_.end()) {
-      if (it->second.count == count && it->second.generation == generation) return it->second.ptr;
       PP_CHECK(cudaStreamSynchronize(stream_));
       PP_CHECK(cudaFree(it->second.ptr));
       weights_.erase(it);
@@ -954,7 +1168,15 @@ class CudaBackendImpl final : public CudaBackend {
   void* workspace_ = nullptr;
   void* xconv_ = nullptr;
   size_t xconv_bytes_ = 0;
+  std::vector<void*> retired_;  // outgrown xconv_ buffers that graphs may name
   std::unordered_map<const float*, Cached> weights_;
+  Allocations::Listener freed_;     // DeviceBuffers freed (reduced precisions: subscribed)
+  std::vector<uint64_t> freed_now_;
+  bool subscribed_ = false;
+  bool capturing_ = false;  // inside record()
+  bool recorded_any_ = false;  // a graph exists (or existed) that may name xconv_
+  uint64_t cache_epoch_ = 0;  // bumped when clear_weight_cache() frees converted weights
+  const uint64_t id_ = next_backend_id.fetch_add(1);
 };
 
 }  // namespace

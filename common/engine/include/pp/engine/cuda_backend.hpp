@@ -20,6 +20,20 @@
 /// converted copy) or a larger input than before (see reserve_linear and
 /// prepare_weight, which do this at load instead). A CUDA error raised by a
 /// kernel surfaces at the next checked call (pp::Error naming that call).
+///
+/// Graphs: record() is stream capture (thread-local mode) of the operators
+/// `enqueue` issues into a CUDA graph, instantiated once; replay() launches
+/// it on the stream. Every operator is capture-safe once warm; the calls
+/// that are not (upload/download/synchronize/allocate/reserve_*/
+/// prepare_weight, and a linear() that would first have to convert its
+/// weight or grow the scratch) throw pp::Error while recording, and record()
+/// then throws naming the cause (nothing ran). clear_weight_cache() makes
+/// graphs recorded before it unusable (replay() throws: record them again).
+///
+/// Devices: each call makes the backend's device current and afterwards
+/// restores the device the calling thread had chosen; a thread that had
+/// chosen none is left on the backend's device (no context is created on
+/// device 0 for it).
 /// Thread-safety: one caller at a time per backend object, as for every backend.
 
 #include <cstddef>
@@ -68,9 +82,11 @@ class CudaBackend : public Backend {
   /// fp16/bf16: converts weight W [N, K] now and caches it under its pointer
   /// (otherwise done by the first linear() that uses it). A weight is
   /// assumed not to change while cached: after writing new values into one,
-  /// call clear_weight_cache(). Freeing a weight is safe when it lives in a
-  /// DeviceBuffer (a new buffer at the same address is recognised as new);
-  /// for memory allocated otherwise, call clear_weight_cache() after freeing.
+  /// call clear_weight_cache(). Weights in a DeviceBuffer (allocate()'s
+  /// memory too) need nothing more: when the buffer is freed its converted
+  /// copies are dropped (at the backend's next linear() or prepare_weight()),
+  /// and a new buffer at the same address is recognised as new. For memory
+  /// allocated otherwise, call clear_weight_cache() after freeing.
   /// No-op for fp32/tf32.
   virtual void prepare_weight(const float* W, int64_t N, int64_t K) = 0;
   virtual void clear_weight_cache() = 0;
