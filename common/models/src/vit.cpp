@@ -455,6 +455,7 @@ VisionEncoder::VisionEncoder(const std::string& model_dir, const VitOptions& opt
   backend_.reserve_attention(B, c.heads, max_tokens_);
   if (learned_pos) position_embedding(options.image_h / p, options.image_w / p);
   if (c.family == VitFamily::kDinov3 || c.family == VitFamily::kVjepa2) rope_tables(options.image_h / p, options.image_w / p);
+  graphs_ = std::make_unique<engine::GraphCache>(backend_, options.graphs);
 }
 
 VisionEncoder::~VisionEncoder() = default;
@@ -609,13 +610,13 @@ void VisionEncoder::check_input(int64_t B, int64_t h, int64_t w) const {
   }
 }
 
-VisionEncoder::Output VisionEncoder::run(const float* px, int64_t B, int64_t h, int64_t w) {
+// Patch embedding through the final norm, into out_: operators only (no
+// host access), so that a graph can record it.
+void VisionEncoder::enqueue_layers(const float* px, int64_t B, int64_t h, int64_t w, const float* pos,
+                                   const Rope* rope) {
   const auto& c = config_;
-  const int64_t D = c.hidden, p = c.patch, R = c.registers, P = c.prefix_tokens();
+  const int64_t D = c.hidden, p = c.patch, P = c.prefix_tokens();
   const int64_t gh = h / p, gw = w / p, N = gh * gw, T = P + N;
-  const float* pos = pos_.size() > 0 ? position_embedding(gh, gw) : nullptr;
-  const Rope* rope =
-      c.family == VitFamily::kDinov3 || c.family == VitFamily::kVjepa2 ? &rope_tables(gh, gw) : nullptr;
   const int64_t M = B * T;
 
   // Embeddings: [CLS (+ its position), registers, patches (+ positions)],
@@ -666,6 +667,30 @@ VisionEncoder::Output VisionEncoder::run(const float* px, int64_t B, int64_t h, 
     const float* bb = last ? d_final_b_ : layers_[li + 1].d.n1_b;
     backend_.add_scaled_layernorm(x, M, D, D, h_, D, L.ls2, g, bb, eps, last ? out_ : h_, D);
   }
+}
+
+VisionEncoder::Output VisionEncoder::run(const float* px, int64_t B, int64_t h, int64_t w) {
+  const auto& c = config_;
+  const int64_t D = c.hidden, p = c.patch, R = c.registers, P = c.prefix_tokens();
+  const int64_t gh = h / p, gw = w / p, N = gh * gw, T = P + N;
+  const float* pos = pos_.size() > 0 ? position_embedding(gh, gw) : nullptr;
+  const Rope* rope =
+      c.family == VitFamily::kDinov3 || c.family == VitFamily::kVjepa2 ? &rope_tables(gh, gw) : nullptr;
+  const int64_t M = B * T;
+
+  // Everything between the pixels and the download depends only on the
+  // shape, the pixel buffer and the tables fixed per grid: one graph per key.
+  struct Region {
+    VisionEncoder* self;
+    const float *px, *pos;
+    const Rope* rope;
+    int64_t B, h, w;
+  } region{this, px, pos, rope, B, h, w};
+  const uint64_t shape[4] = {reinterpret_cast<uintptr_t>(px), static_cast<uint64_t>(B), static_cast<uint64_t>(h),
+                             static_cast<uint64_t>(w)};
+  const Region* r = &region;  // captured alone: the std::function stores it without allocating
+  graphs_->run(hash64(shape, sizeof(shape)), [r] { r->self->enqueue_layers(r->px, r->B, r->h, r->w, r->pos, r->rope); });
+
   const float* result = out_;
   if (!backend_.host_memory()) {
     backend_.download(out_host_.data(), out_, M * D);

@@ -34,6 +34,7 @@
 #include <vector>
 
 #include "pp/engine/backend.hpp"
+#include "pp/engine/graph_cache.hpp"
 #include "pp/engine/tensor.hpp"
 
 namespace pp::models {
@@ -88,6 +89,11 @@ struct VitOptions {
   int64_t max_batch = 1;
   /// Input size the buffers and the position tables are prepared for.
   int64_t image_h = 224, image_w = 224;
+  /// Run the device part of forward() (patch embedding through the final
+  /// norm) as one recorded graph per input shape where the backend has
+  /// graphs (CUDA; engine::GraphCache): eager the first time a shape is
+  /// seen, recorded the second, replayed after. No effect on the CPU.
+  bool graphs = true;
 };
 
 class VisionEncoder {
@@ -134,6 +140,10 @@ class VisionEncoder {
   bool antialias() const noexcept { return antialias_; }
   /// Hash of the weights and of the position settings.
   uint64_t fingerprint() const noexcept { return fingerprint_; }
+  /// The graphs of forward() (one per input shape): counts and, when not
+  /// used, why (VitOptions::graphs off, a backend without graphs, a failed
+  /// recording).
+  const engine::GraphCache& graphs() const noexcept { return *graphs_; }
 
  private:
   struct Layer;
@@ -149,6 +159,8 @@ class VisionEncoder {
   };
   void check_input(int64_t batch, int64_t h, int64_t w) const;
   Output run(const float* backend_pixels, int64_t batch, int64_t h, int64_t w);
+  /// The device operators of run(), patch embedding through the final norm.
+  void enqueue_layers(const float* px, int64_t batch, int64_t h, int64_t w, const float* pos, const Rope* rope);
   const float* position_embedding(int64_t gh, int64_t gw);
   const Rope& rope_tables(int64_t gh, int64_t gw);
   /// `t` in backend memory: t itself on a host-memory backend, else an
@@ -177,6 +189,7 @@ class VisionEncoder {
         *im2col_ = nullptr, *out_ = nullptr, *pixels_ = nullptr;
   // host outputs
   engine::Tensor out_host_, patches_out_, cls_out_, reg_out_, pooled_out_;
+  std::unique_ptr<engine::GraphCache> graphs_;
 };
 
 /// Writes a Hugging Face model folder (config.json + model.safetensors) of
