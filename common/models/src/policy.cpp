@@ -10,6 +10,16 @@
 // - the diffusion condition (trunk, condition encoder, cross-attention keys
 //   and values) is computed once per run; the time token's keys and values
 //   are tabulated for every timestep at load; only the decoder runs per step.
+//
+// Graphs (engine::GraphCache, on backends that have them): the device work
+// between host round trips runs as recorded graphs: the trunk (key:
+// last_only), the VQ-BeT head's read-out MLPs (bin MLP(s) and the offset
+// MLP's hidden layers), its bin2 MLP (sequential select) and its decoder,
+// the diffusion condition, and each denoiser step (key: the timestep). The
+// offset rows of the chosen codes stay eager: they depend on host-chosen
+// codes (a key per code combination, codes^groups of them, each seen twice
+// before it pays) and are one small product per group. Regions read only
+// backend memory fixed at load; host values they bake in are in their keys.
 
 #include <algorithm>
 #include <cmath>
@@ -19,7 +29,9 @@
 #include <limits>
 #include <map>
 #include <random>
+#include <unordered_map>
 
+#include "pp/engine/graph_cache.hpp"
 #include "pp/engine/safetensors.hpp"
 #include "pp/models/policy.hpp"
 #include "pp/util/checksum.hpp"
@@ -145,6 +157,16 @@ struct Policy::Impl {
   uint64_t fingerprint = 0;
   std::mt19937_64 rng;
   double flops = 0;
+  // Graphs of the device regions, and the flops each region counted when it
+  // last ran its operators (added again when it is only replayed).
+  std::unique_ptr<engine::GraphCache> graphs;
+  std::unordered_map<uint64_t, double> region_flops;
+  // The regions' operators, made once (a std::function per call would
+  // allocate): trunk (all rows, last row only), condition, VQ-BeT parts.
+  std::function<void()> trunk_ops[2], condition_ops, vq_readout_ops, vq_bin2_ops, vq_decoder_ops;
+  const float* trunk_goal = nullptr;  // the trunk region's goal rows (backend memory)
+  int64_t denoise_t = 0;              // the denoiser step's timestep
+  std::function<void()> denoise_ops;
 
   // sizes: P tokens of D channels per frame as the trunk sees them; Pin x
   // Din as the encoder publishes them (different with compression)
@@ -192,7 +214,7 @@ struct Policy::Impl {
   // workspaces (Work: backend memory, with a host side where noted)
   Work feats, prop, goal_in;                        // host side: the window, proprio and goal as given
   Work x, h, qkv, att, y, mlp, goal_rows, prop_rows, out;
-  Work mlp_a, mlp_b, logits, bin2_in, offs, latent;  // host side: logits, bin2_in, offs, latent
+  Work mlp_a, mlp_b, off_a, off_b, logits, bin2_in, offs, latent;  // host side: logits, bin2_in, offs, latent
   Tensor offsum, actions_n, actions;
   std::vector<int64_t> codes;
   Work mem, cbuf, mem2, kv, sample, dx, dh, dqkv, da, dy, dq, dm, eps;  // host side: sample, eps
@@ -229,6 +251,19 @@ struct Policy::Impl {
     fingerprint = hash64(cfg.to_json().data(), cfg.to_json().size(), store.content_hash());
     Weights w(std::move(m), be, memory);
     build(w);
+    trunk_ops[0] = [this] { trunk_layers(false); };
+    trunk_ops[1] = [this] { trunk_layers(true); };
+    condition_ops = [this] { condition(); };
+    denoise_ops = [this] { denoise(denoise_t); };
+    vq_readout_ops = [this] { vq_readout(); };
+    vq_bin2_ops = [this] { run_mlp(bin2, bin2_in.p, bin2.size()); };
+    vq_decoder_ops = [this] { run_mlp(decoder, latent.p, decoder.size()); };
+    set_graphs(true);
+  }
+
+  void set_graphs(bool on) {
+    graphs = std::make_unique<engine::GraphCache>(be, on);
+    region_flops.clear();
   }
 
   void build(Weights& w) {
@@ -259,7 +294,9 @@ struct Policy::Impl {
       conv_b = w.take("trunk.compress.conv.bias");
       d_conv_w = place(be, memory, conv_w);
       d_conv_b = place(be, memory, conv_b);
-      cols = work(T * P * Din * k * k, true);
+      // The window's im2col rows, then an image goal's (both uploaded
+      // before the trunk's graph runs their products).
+      cols = work((T + (o.goal == GoalKind::kImage ? 1 : 0)) * P * Din * k * k, true);
     }
     E = cfg.trunk.d_model;
     R = cfg.trunk.out_dim();
@@ -351,9 +388,13 @@ struct Policy::Impl {
     widen(decoder);
     mlp_a = work(widest);
     mlp_b = work(widest);
+    int64_t offset_widest = 1;
+    for (size_t i = 0; i + 1 < offset.size(); ++i) offset_widest = std::max(offset_widest, offset[i].out);
+    off_a = work(offset_widest);
+    off_b = work(offset_widest);
     bin2_in = work(R + v.codes, true);
     logits = work(v.groups * v.codes, true);
-    offs = work(cfg.action.chunk * cfg.action.dim, true);
+    offs = work(v.groups * cfg.action.chunk * cfg.action.dim, true);
     offsum = Tensor({cfg.action.chunk * cfg.action.dim});
     latent = work(v.latent, true);
     codes.assign(static_cast<size_t>(v.groups), 0);
@@ -455,16 +496,57 @@ struct Policy::Impl {
     flops += 4.0 * keys * static_cast<double>(dim);
   }
 
-  // Runs the MLP (ReLU between layers) on one row; returns the output.
-  const float* run_mlp(const std::vector<Lin>& layers, const float* in, size_t count) {
+  // Runs the first `count` layers of an MLP (ReLU between layers) on one
+  // row, alternating between buffers a and b; returns the output, which is
+  // mlp_output(in, count, a, b).
+  const float* run_mlp(const std::vector<Lin>& layers, const float* in, size_t count, float* a, float* b) {
     const float* cur = in;
-    float* bufs[2] = {mlp_a.p, mlp_b.p};
     for (size_t i = 0; i < count; ++i) {
-      float* dst = bufs[i % 2];
+      float* dst = i % 2 == 0 ? a : b;
       lin(layers[i], cur, 1, dst, i + 1 < layers.size() ? Activation::kRelu : Activation::kNone);
       cur = dst;
     }
     return cur;
+  }
+  const float* run_mlp(const std::vector<Lin>& layers, const float* in, size_t count) {
+    return run_mlp(layers, in, count, mlp_a.p, mlp_b.p);
+  }
+  static const float* mlp_output(const float* in, size_t count, const float* a, const float* b) {
+    return count == 0 ? in : count % 2 == 1 ? a : b;
+  }
+
+  // ---- graphs ----
+  enum Region : uint64_t { kTrunk = 1, kCondition, kDenoise, kVqReadout, kVqBin2, kVqDecoder };
+  static uint64_t key(Region r, uint64_t a = 0, uint64_t b = 0) noexcept {
+    const uint64_t k[3] = {static_cast<uint64_t>(r), a, b};
+    return hash64(k, sizeof(k));
+  }
+  // Runs `ops` (operators only) through the graph cache under `k`; the
+  // flops it counts when it runs are remembered and counted again on a
+  // replay, so last_run_flops() is the same with graphs on or off.
+  void region(uint64_t k, const std::function<void()>& ops) {
+    struct Ctx {
+      Impl* self;
+      const std::function<void()>* ops;
+      double before;
+      bool ran;
+    } ctx{this, &ops, flops, false};
+    Ctx* c = &ctx;  // captured alone: the std::function stores it without allocating
+    graphs->run(k, [c] {
+      c->self->flops = c->before;  // a failed recording counted too: start again
+      c->ran = true;
+      (*c->ops)();
+    });
+    auto it = region_flops.find(k);
+    if (ctx.ran) {
+      if (it == region_flops.end()) {
+        region_flops.emplace(k, flops - ctx.before);
+      } else {
+        it->second = flops - ctx.before;
+      }
+    } else {
+      flops = ctx.before + (it != region_flops.end() ? it->second : 0.0);
+    }
   }
 
   int64_t choose(const float* l, int64_t C, const SampleOptions& opt) {
@@ -496,8 +578,11 @@ struct Policy::Impl {
   }
 
   // observation.compress over `frames` frames of [views, grid_h, grid_w,
-  // Din] tokens (src, host) into [frames, P, D] (dst.p, backend memory).
-  void compress(const float* src, int64_t frames, Work& dst) {
+  // Din] tokens (src, host) into [frames, P, D] (dst.p, backend memory),
+  // host part: average pooling uploads the pooled rows to dst.p; the conv
+  // uploads its im2col rows to cols from row `col_row0` on, and
+  // compress_conv() (an operator, in the trunk's graph) computes dst.
+  void compress(const float* src, int64_t frames, Work& dst, int64_t col_row0) {
     const auto& o = cfg.obs;
     const int64_t gh = o.grid_h, gw = o.grid_w, V = o.views, grids = frames * V;
     const auto [oh, ow] = o.trunk_grid();
@@ -526,11 +611,12 @@ struct Policy::Impl {
     // Conv2d(Din, D, k, stride): im2col rows in the weight's (c, ky, kx)
     // order, then one GEMM (+ GELU).
     const int64_t k = o.compress.kernel, s = o.compress.stride, K = Din * k * k;
+    float* rows = cols.h() + col_row0 * K;
     for (int64_t g = 0; g < grids; ++g) {
       const float* in = src + g * gh * gw * Din;
       for (int64_t i = 0; i < oh; ++i) {
         for (int64_t j = 0; j < ow; ++j) {
-          float* col = cols.h() + ((g * oh + i) * ow + j) * K;
+          float* col = rows + ((g * oh + i) * ow + j) * K;
           for (int64_t ky = 0; ky < k; ++ky)
             for (int64_t kx = 0; kx < k; ++kx) {
               const float* r = in + ((i * s + ky) * gw + j * s + kx) * Din;
@@ -539,13 +625,19 @@ struct Policy::Impl {
         }
       }
     }
-    be.upload(cols.p, cols.h(), grids * oh * ow * K);
-    linear(cols.p, grids * oh * ow, K, K, d_conv_w, d_conv_b, D, dst.p, D,
+    be.upload(cols.p + col_row0 * K, rows, grids * oh * ow * K);
+  }
+  void compress_conv(int64_t frames, Work& dst, int64_t col_row0) {
+    const auto& o = cfg.obs;
+    const auto [oh, ow] = o.trunk_grid();
+    const int64_t rows = frames * o.views * oh * ow, K = Din * o.compress.kernel * o.compress.kernel;
+    linear(cols.p + col_row0 * K, rows, K, K, d_conv_w, d_conv_b, D, dst.p, D,
            o.compress.gelu ? Activation::kGeluExact : Activation::kNone);
   }
 
   // Trunk over the window; returns the output rows (all N, or only the last
-  // when `last_only`).
+  // when `last_only`), which are trunk_output(last_only). The inputs are
+  // uploaded here; the operators run in the trunk's region.
   const float* trunk(const PolicyInput& in, bool last_only) {
     const auto& o = cfg.obs;
     const int64_t pad = T - in.frames;
@@ -562,9 +654,9 @@ struct Policy::Impl {
     // The inputs in backend memory (no copies on the CPU backend).
     const float* goal = in.goal;
     if (compressing) {
-      compress(raw.data(), T, feats);
+      compress(raw.data(), T, feats, 0);
       if (o.goal == GoalKind::kImage) {
-        compress(in.goal, 1, goal_in);
+        compress(in.goal, 1, goal_in, T * P);
         goal = goal_in.p;
       }
     } else {
@@ -575,6 +667,28 @@ struct Policy::Impl {
       goal = goal_in.p;
     }
     if (o.proprio_dim > 0) be.upload(prop.p, prop.h(), T * o.proprio_dim);
+    // The goal pointer is the caller's own array on a host-memory backend:
+    // part of the key (on a device backend it is always goal_in.p).
+    trunk_goal = goal;
+    region(key(kTrunk, last_only ? 1 : 0, reinterpret_cast<uintptr_t>(goal)), trunk_ops[last_only ? 1 : 0]);
+    return trunk_output(last_only);
+  }
+
+  const float* trunk_output(bool last_only) {
+    const float* src = last_only ? x.p + (N - 1) * E : x.p;
+    if (cfg.trunk.final_norm) src = h.p;
+    if (cfg.trunk.output_dim > 0) src = out.p;
+    return src;
+  }
+
+  // The trunk's operators, from the uploaded inputs to its output rows.
+  void trunk_layers(bool last_only) {
+    const auto& o = cfg.obs;
+    const float* goal = trunk_goal;
+    if (o.compress.kind == CompressKind::kConv) {
+      compress_conv(T, feats, 0);
+      if (o.goal == GoalKind::kImage) compress_conv(1, goal_in, T * P);
+    }
     linear(feats.p, N, D, D, d_in_feat, d_in_b, E, x.p, E);
     if (o.goal == GoalKind::kImage) {
       linear(goal, P, D, D, d_in_goal, nullptr, E, goal_rows.p, E);
@@ -642,11 +756,7 @@ struct Policy::Impl {
       be.layernorm(src, rows, E, E, ln_f.dg, ln_f.db, eps_ln, h.p, E);
       src = h.p;
     }
-    if (cfg.trunk.output_dim > 0) {
-      lin(lm_head, src, rows, out.p);
-      src = out.p;
-    }
-    return src;
+    if (cfg.trunk.output_dim > 0) lin(lm_head, src, rows, out.p);
   }
 
   void unnormalize(const float* n, int64_t rows) {
@@ -659,46 +769,67 @@ struct Policy::Impl {
     }
   }
 
-  PolicyOutput vqbet_head(const float* r, const PolicyInput& in, const SampleOptions& opt) {
-    // r (backend memory): the read-out row. The code choice, the codebook
-    // sum and the offsets' accumulation run on the host.
+  // VQ-BeT, device parts (regions):
+  // - read-out: the bin MLP (bin1 with sequential select, which also copies
+  //   the read-out row into bin2's input) and the offset MLP's hidden layers
+  //   (into off_a / off_b, so that the bin MLPs can reuse mlp_a / mlp_b);
+  // - bin2 MLP (sequential select) on [row, one-hot(first code)];
+  // - decoder on the latent.
+  const float* vq_row() { return trunk_output(true); }
+  void vq_readout() {
+    const auto& v = cfg.vqbet;
+    const float* r = vq_row();
+    if (v.sequential_select) {
+      run_mlp(bin1, r, bin1.size());
+      be.copy(bin2_in.p, r, R);
+    } else {
+      run_mlp(bin, r, bin.size());
+    }
+    run_mlp(offset, r, offset.size() - 1, off_a.p, off_b.p);
+  }
+
+  PolicyOutput vqbet_head(const PolicyInput& in, const SampleOptions& opt) {
+    // The code choice, the codebook sum and the offsets' accumulation run on
+    // the host.
     const auto& v = cfg.vqbet;
     const int64_t C = v.codes, G = v.groups, WA = cfg.action.chunk * cfg.action.dim;
+    const float* r = vq_row();
+    region(key(kVqReadout), vq_readout_ops);
     if (v.sequential_select) {
-      const float* l1 = run_mlp(bin1, r, bin1.size());
-      be.download(logits.h(), l1, C);
+      be.download(logits.h(), mlp_output(r, bin1.size(), mlp_a.p, mlp_b.p), C);
       codes[0] = in.codes != nullptr ? in.codes[0] : choose(logits.h(), C, opt);
-      be.download(bin2_in.h(), r, R);
       std::fill(bin2_in.h() + R, bin2_in.h() + R + C, 0.0f);
       bin2_in.h()[R + codes[0]] = 1.0f;
-      be.upload(bin2_in.p, bin2_in.h(), R + C);
-      const float* l2 = run_mlp(bin2, bin2_in.p, bin2.size());
-      be.download(logits.h() + C, l2, C);
+      be.upload(bin2_in.p + R, bin2_in.h() + R, C);  // the row itself was copied on the device
+      region(key(kVqBin2), vq_bin2_ops);
+      be.download(logits.h() + C, mlp_output(bin2_in.p, bin2.size(), mlp_a.p, mlp_b.p), C);
       codes[1] = in.codes != nullptr ? in.codes[1] : choose(logits.h() + C, C, opt);
     } else {
-      const float* l = run_mlp(bin, r, bin.size());
-      be.download(logits.h(), l, G * C);
+      be.download(logits.h(), mlp_output(r, bin.size(), mlp_a.p, mlp_b.p), G * C);
       for (int64_t g = 0; g < G; ++g) {
         codes[static_cast<size_t>(g)] = in.codes != nullptr ? in.codes[g] : choose(logits.h() + g * C, C, opt);
       }
     }
-    // Offsets: the hidden layers, then only the chosen (group, code) rows.
-    const float* hid = run_mlp(offset, r, offset.size() - 1);
+    // Offsets: only the chosen (group, code) rows of the last layer (eager:
+    // they depend on the codes), one group after the other into offs.
+    const float* hid = mlp_output(r, offset.size() - 1, off_a.p, off_b.p);
     const Lin& last = offset.back();
-    std::fill(offsum.data(), offsum.data() + WA, 0.0f);
     std::fill(latent.h(), latent.h() + v.latent, 0.0f);
     for (int64_t g = 0; g < G; ++g) {
       const int64_t c = codes[static_cast<size_t>(g)];
       const int64_t row0 = (g * C + c) * WA;
-      linear(hid, 1, last.in, last.in, last.dw + row0 * last.in, last.db + row0, WA, offs.p, WA);
-      be.download(offs.h(), offs.p, WA);
-      for (int64_t i = 0; i < WA; ++i) offsum.data()[i] += offs.h()[i];
+      linear(hid, 1, last.in, last.in, last.dw + row0 * last.in, last.db + row0, WA, offs.p + g * WA, WA);
       const float* code = codebooks.data() + (g * C + c) * v.latent;
       for (int64_t i = 0; i < v.latent; ++i) latent.h()[i] += code[i];
     }
     be.upload(latent.p, latent.h(), v.latent);
-    const float* dec = run_mlp(decoder, latent.p, decoder.size());
-    be.download(actions_n.data(), dec, WA);
+    region(key(kVqDecoder), vq_decoder_ops);
+    be.download(offs.h(), offs.p, G * WA);
+    be.download(actions_n.data(), mlp_output(latent.p, decoder.size(), mlp_a.p, mlp_b.p), WA);
+    std::fill(offsum.data(), offsum.data() + WA, 0.0f);
+    for (int64_t g = 0; g < G; ++g) {
+      for (int64_t i = 0; i < WA; ++i) offsum.data()[i] += offs.h()[g * WA + i];
+    }
     const float s = static_cast<float>(v.act_scale);
     for (int64_t i = 0; i < WA; ++i) actions_n.data()[i] = actions_n.data()[i] * s + offsum.data()[i];
     unnormalize(actions_n.data(), cfg.action.chunk);
@@ -757,10 +888,12 @@ struct Policy::Impl {
     (void)A;
   }
 
-  PolicyOutput diffusion_head(const float* trunk_out, const PolicyInput& in, const SampleOptions& opt) {
+  // The diffusion condition from the trunk's rows: the obs tokens'
+  // cross-attention keys and values of every decoder layer (region).
+  void condition() {
     const auto& d = cfg.diffusion;
-    const int64_t Dd = d.d_model, H = d.horizon, A = cfg.action.dim, M = 1 + N;
-    const float* m = trunk_out;
+    const int64_t Dd = d.d_model, M = 1 + N;
+    const float* m = trunk_output(false);
     if (d.cond_obs_emb) {
       lin(cond_obs, m, N, mem.p);
       m = mem.p;
@@ -774,6 +907,12 @@ struct Policy::Impl {
       const Lin& k = dlayers[static_cast<size_t>(l)].ckv;
       linear(m, N, Dd, Dd, k.dw, k.bias(), 2 * Dd, kv.p + (l * M + 1) * 2 * Dd, 2 * Dd);
     }
+  }
+
+  PolicyOutput diffusion_head(const PolicyInput& in, const SampleOptions& opt) {
+    const auto& d = cfg.diffusion;
+    const int64_t H = d.horizon, A = cfg.action.dim;
+    region(key(kCondition), condition_ops);
     const SchedulerKind kind = opt.scheduler >= 0 ? static_cast<SchedulerKind>(opt.scheduler) : d.scheduler;
     const int64_t steps = opt.steps > 0 ? opt.steps : d.inference_steps;
     const int64_t ratio = d.train_steps / steps;
@@ -783,7 +922,8 @@ struct Policy::Impl {
     for (int64_t k = 0; k < steps; ++k) {
       const int64_t t = (steps - 1 - k) * ratio;
       be.upload(sample.p, s, n);
-      denoise(t);
+      denoise_t = t;  // baked into the step's graph: its key
+      region(key(kDenoise, static_cast<uint64_t>(t)), denoise_ops);
       be.download(eps.h(), eps.p, n);
       const int64_t prev = t - ratio;
       const float a_t = ac[static_cast<size_t>(t)];
@@ -868,8 +1008,8 @@ PolicyOutput Policy::run(const PolicyInput& in, const SampleOptions& options) {
   impl_->check(in, options);
   impl_->flops = 0;
   const bool vq = impl_->cfg.head == HeadKind::kVqBet;
-  const float* r = impl_->trunk(in, vq);
-  return vq ? impl_->vqbet_head(r, in, options) : impl_->diffusion_head(r, in, options);
+  impl_->trunk(in, vq);
+  return vq ? impl_->vqbet_head(in, options) : impl_->diffusion_head(in, options);
 }
 
 void Policy::reseed(uint64_t seed) noexcept {
@@ -890,12 +1030,17 @@ void Policy::warm_up() {
   SampleOptions opt;
   opt.argmax = true;
   run(in, opt);
+  // On a device backend with graphs on, the second run records them (the
+  // CPU backend has none: no second run there).
+  if (impl_->graphs->active() && !impl_->be.host_memory()) run(in, opt);
   impl_->be.synchronize();
   impl_->rng.seed(impl_->seed0);  // the warm-up leaves the sampling stream as it was
 }
 const PolicyConfig& Policy::config() const noexcept { return impl_->cfg; }
 uint64_t Policy::fingerprint() const noexcept { return impl_->fingerprint; }
 double Policy::last_run_flops() const noexcept { return impl_->flops; }
+void Policy::set_graphs(bool on) { impl_->set_graphs(on); }
+const engine::GraphCache& Policy::graphs() const noexcept { return *impl_->graphs; }
 
 double Policy::dense_flops(const SampleOptions& options) const {
   const auto& c = impl_->cfg;

@@ -22,6 +22,7 @@
 
 namespace pp::engine {
 class WeightStore;
+class GraphCache;
 }
 
 namespace pp::models {
@@ -172,8 +173,19 @@ class Policy {
   void reseed(uint64_t seed) noexcept;
   /// One inference on zero inputs, so first-use work (reduced-precision
   /// weight conversion, scratch growth, kernel loading on a GPU) happens at
-  /// load, not on the first real frame. The generator is restored after.
+  /// load, not on the first real frame; on a device backend with graphs on,
+  /// a second one records them. The generator is restored after.
   void warm_up();
+  /// Graphs (engine::GraphCache, backends that have them: CUDA): the device
+  /// work between host round trips runs as recorded graphs, one per region
+  /// (trunk, VQ-BeT read-out / bin2 / decoder, diffusion condition, each
+  /// denoiser timestep), eager the first time, recorded the second,
+  /// replayed after. On by default; no effect on the CPU. Changing it drops
+  /// the graphs recorded so far. Results and last_run_flops() are the same
+  /// either way.
+  void set_graphs(bool on);
+  /// Counts and, when graphs are not used, why.
+  const engine::GraphCache& graphs() const noexcept;
   const PolicyConfig& config() const noexcept;
   /// Hash of the weights and the config.
   uint64_t fingerprint() const noexcept;
