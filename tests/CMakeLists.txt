@@ -12,7 +12,8 @@ target_link_libraries(pp_test_peer PRIVATE pp_tool_common)
 
 add_executable(pp_tests support.cpp alloc_counter.cpp test_dds.cpp test_config.cpp test_tools.cpp test_engine.cpp test_cuda.cpp test_encoders.cpp test_vision.cpp test_camera_encoder.cpp
   test_policy.cpp test_policy_trunk.cpp
-  test_franka_bridge.cpp test_pipeline.cpp)
+  test_franka_bridge.cpp test_pipeline.cpp
+  device_emulation.cpp test_graphs.cpp)
 target_link_libraries(pp_tests PRIVATE pp::dds pp::msgs pp::config pp::log pp::util pp::engine pp::models pp::vision pp::camera_encoder pp::policy_trunk pp::franka_bridge pp_launcher
   pp::camera_encoder_config pp::policy_trunk_config pp::franka_bridge_config
   GTest::gtest GTest::gtest_main pp::warnings)

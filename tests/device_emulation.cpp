@@ -1,0 +1,179 @@
+// DeviceLikeBackend (device_emulation.hpp): the CPU backend with a device's
+// memory discipline and recorded graphs.
+
+#include "device_emulation.hpp"
+
+#include <atomic>
+#include <cstring>
+#include <limits>
+#include <string>
+#include <utility>
+
+#include "pp/util/error.hpp"
+
+namespace pp::test {
+
+using pp::engine::Activation;
+using pp::engine::AttentionMask;
+using pp::engine::RopePairing;
+
+namespace {
+std::atomic<uint64_t> next_id{1};
+
+// The recorded operator calls of one DeviceLikeBackend.
+class RecordedGraph final : public pp::engine::Graph {
+ public:
+  RecordedGraph(std::vector<std::function<void()>> recorded, uint64_t by) : ops(std::move(recorded)), owner(by) {}
+  std::vector<std::function<void()>> ops;
+  uint64_t owner;
+};
+}  // namespace
+
+DeviceLikeBackend::DeviceLikeBackend(int threads) : cpu_(pp::engine::make_cpu_backend(threads)), id_(next_id++) {}
+DeviceLikeBackend::~DeviceLikeBackend() = default;
+
+int DeviceLikeBackend::threads() const noexcept { return cpu_->threads(); }
+
+void DeviceLikeBackend::refuse_while_recording(const char* what) const {
+  if (recording_) {
+    throw pp::Error(std::string("device-like ") + what +
+                    ": not allowed while recording a graph (inside Backend::record only operators may be called)");
+  }
+}
+
+pp::engine::Buffer DeviceLikeBackend::allocate(int64_t n) {
+  refuse_while_recording("allocate");
+  const int64_t count = n > 0 ? n : 1;
+  std::shared_ptr<float> owner(new float[static_cast<size_t>(count)], std::default_delete<float[]>());
+  std::fill(owner.get(), owner.get() + count, std::numeric_limits<float>::quiet_NaN());
+  float* p = owner.get();
+  return pp::engine::Buffer(p, n, std::move(owner));
+}
+
+void DeviceLikeBackend::upload(float* dst, const float* src_host, int64_t n) {
+  refuse_while_recording("upload");
+  ++uploads_;
+  if (n > 0) std::memcpy(dst, src_host, static_cast<size_t>(n) * sizeof(float));
+}
+void DeviceLikeBackend::download(float* dst_host, const float* src, int64_t n) {
+  refuse_while_recording("download");
+  ++downloads_;
+  if (n > 0) std::memcpy(dst_host, src, static_cast<size_t>(n) * sizeof(float));
+}
+void DeviceLikeBackend::upload_bytes(void* dst, const void* src_host, size_t bytes) {
+  refuse_while_recording("upload_bytes");
+  ++uploads_;
+  if (bytes > 0) std::memcpy(dst, src_host, bytes);
+}
+void DeviceLikeBackend::prepare_weight(const float* W, int64_t N, int64_t K) {
+  refuse_while_recording("prepare_weight");
+  cpu_->prepare_weight(W, N, K);
+}
+void DeviceLikeBackend::reserve_linear(int64_t max_rows, int64_t max_k) {
+  refuse_while_recording("reserve_linear");
+  cpu_->reserve_linear(max_rows, max_k);
+}
+void DeviceLikeBackend::synchronize() {
+  refuse_while_recording("synchronize");
+  cpu_->synchronize();
+}
+void DeviceLikeBackend::reserve_attention(int64_t max_batch, int64_t max_heads, int64_t max_tokens) {
+  refuse_while_recording("reserve_attention");
+  cpu_->reserve_attention(max_batch, max_heads, max_tokens);
+}
+
+std::unique_ptr<pp::engine::Graph> DeviceLikeBackend::record(const std::function<void()>& enqueue) {
+  refuse_while_recording("record (recordings do not nest)");
+  recorded_.clear();
+  recording_ = true;
+  try {
+    enqueue();
+  } catch (const std::exception& e) {
+    recording_ = false;
+    recorded_.clear();
+    throw pp::Error(std::string("device-like record: nothing was recorded or run: ") + e.what());
+  }
+  recording_ = false;
+  recorded_ops_ += static_cast<int64_t>(recorded_.size());
+  return std::make_unique<RecordedGraph>(std::move(recorded_), id_);
+}
+
+void DeviceLikeBackend::replay(pp::engine::Graph& g) {
+  refuse_while_recording("replay");
+  auto* r = dynamic_cast<RecordedGraph*>(&g);
+  if (r == nullptr || r->owner != id_) throw pp::Error("device-like replay: the graph was not recorded by this backend");
+  for (const auto& op : r->ops) op();
+  replayed_ops_ += static_cast<int64_t>(r->ops.size());
+}
+
+
+
+template <class F>
+void DeviceLikeBackend::issue(F&& op) {
+  if (recording_) {
+    recorded_.emplace_back(std::forward<F>(op));
+  } else {
+    ++eager_ops_;
+    op();
+  }
+}
+
+// Every operator: the CPU backend's, with its arguments captured by value.
+void DeviceLikeBackend::linear(const float* x, int64_t M, int64_t K, int64_t ldx, const float* W, const float* b,
+                               int64_t N, float* y, int64_t ldy, Activation act) {
+  auto* c = cpu_.get();
+  issue([=] { c->linear(x, M, K, ldx, W, b, N, y, ldy, act); });
+}
+void DeviceLikeBackend::layernorm(const float* x, int64_t M, int64_t D, int64_t ldx, const float* gamma,
+                                  const float* beta, float eps, float* y, int64_t ldy) {
+  auto* c = cpu_.get();
+  issue([=] { c->layernorm(x, M, D, ldx, gamma, beta, eps, y, ldy); });
+}
+void DeviceLikeBackend::add_scaled_layernorm(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy,
+                                             const float* scale, const float* gamma, const float* beta, float eps,
+                                             float* out, int64_t ldo) {
+  auto* c = cpu_.get();
+  issue([=] { c->add_scaled_layernorm(x, M, D, ldx, y, ldy, scale, gamma, beta, eps, out, ldo); });
+}
+void DeviceLikeBackend::add_rows(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy, int64_t div,
+                                 int64_t mod) {
+  auto* c = cpu_.get();
+  issue([=] { c->add_rows(x, M, D, ldx, y, ldy, div, mod); });
+}
+void DeviceLikeBackend::copy(float* dst, const float* src, int64_t n) {
+  auto* c = cpu_.get();
+  issue([=] { c->copy(dst, src, n); });
+}
+void DeviceLikeBackend::activate(float* x, int64_t n, Activation act) {
+  auto* c = cpu_.get();
+  issue([=] { c->activate(x, n, act); });
+}
+void DeviceLikeBackend::swiglu(const float* x, int64_t M, int64_t H, int64_t ldx, float* y, int64_t ldy) {
+  auto* c = cpu_.get();
+  issue([=] { c->swiglu(x, M, H, ldx, y, ldy); });
+}
+void DeviceLikeBackend::add_scaled(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy,
+                                   const float* scale) {
+  auto* c = cpu_.get();
+  issue([=] { c->add_scaled(x, M, D, ldx, y, ldy, scale); });
+}
+void DeviceLikeBackend::attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v,
+                                  int64_t ldv, int64_t B, int64_t Tq, int64_t Tk, int64_t heads, int64_t head_dim,
+                                  float scale, const AttentionMask& mask, float* out, int64_t ldo) {
+  auto* c = cpu_.get();
+  const AttentionMask m = mask;  // by value: the caller's mask may change or go
+  issue([=] { c->attention(q, ldq, k, ldk, v, ldv, B, Tq, Tk, heads, head_dim, scale, m, out, ldo); });
+}
+void DeviceLikeBackend::rope(float* x, int64_t ldx, int64_t B, int64_t T, int64_t first, int64_t heads,
+                             int64_t head_dim, const float* cos, const float* sin, int64_t rot_dims,
+                             RopePairing pairing) {
+  auto* c = cpu_.get();
+  issue([=] { c->rope(x, ldx, B, T, first, heads, head_dim, cos, sin, rot_dims, pairing); });
+}
+void DeviceLikeBackend::patch_embed(const float* pixels, int64_t B, int64_t C, int64_t H, int64_t W, int64_t p,
+                                    const float* weight, const float* bias, int64_t D, float* scratch, float* out) {
+  auto* c = cpu_.get();
+  issue([=] { c->patch_embed(pixels, B, C, H, W, p, weight, bias, D, scratch, out); });
+}
+
+}  // namespace pp::test
