@@ -188,6 +188,9 @@ say "build: $TARGET in $(( $(date +%s) - B0 )) s ($MODE); warnings: $(grep -c 'w
 # --backend cuda, fp32 and bf16 products), next to PyTorch
 # eager on the same GPU and shapes (tools/torch_vit_baseline.py --device
 # cuda), after the tests. CudaTiming.* times the operators at ViT-S shapes.
+# The benchmarks run with CUDA graphs (the default, --graphs 1); ViT-S/14 and
+# the VQ-BeT real-robot policy also once eagerly (--graphs 0, fp32), and the
+# summary gives the graphs' speed-up on the same GPU.
 
 # ---------------------------------------------------------------- tests
 R0=$(date +%s)
@@ -213,6 +216,27 @@ if [ "$MODE" = full ] && [ "${SKIPPED:-0}" -eq 0 ] && [ "${PASSED:-0}" -gt 0 ]; 
     say "bench: pp_bench_policy --backend cuda --precision $prec: exit $? (bench_policy_$prec.txt)"
     sed 's/^/       /' "$RES/bench_policy_$prec.txt" >> "$SUMMARY"
   done
+  timeout 60 build-gpu/tools/pp_bench_encoder --backend cuda --precision fp32 --models vits --graphs 0 --iters 50 \
+    --warmup 10 > "$RES/bench_encoder_fp32_eager.txt" 2>&1
+  say "bench: pp_bench_encoder --backend cuda --precision fp32 --models vits --graphs 0: exit $? (bench_encoder_fp32_eager.txt)"
+  sed 's/^/       /' "$RES/bench_encoder_fp32_eager.txt" >> "$SUMMARY"
+  timeout 60 build-gpu/tools/pp_bench_policy --backend cuda --precision fp32 --configs vqbet-real-robot --graphs 0 \
+    --iters 30 --warmup 5 > "$RES/bench_policy_fp32_eager.txt" 2>&1
+  say "bench: pp_bench_policy --backend cuda --precision fp32 --configs vqbet-real-robot --graphs 0: exit $? (bench_policy_fp32_eager.txt)"
+  sed 's/^/       /' "$RES/bench_policy_fp32_eager.txt" >> "$SUMMARY"
+  # Median ms with graphs / without, same GPU, fp32: ViT-S/14 batch 1 (field 6
+  # of its row: the name is two words), the VQ-BeT real-robot policy (field 4).
+  vits_ms() { awk '$1 == "DINOv2" && $2 == "ViT-S/14" && $4 == 1 { print $6; exit }' "$1" 2> /dev/null; }
+  vq_ms() { awk '$1 == "vqbet-real-robot" { print $4; exit }' "$1" 2> /dev/null; }
+  speedup() {  # what, ms with graphs, ms without
+    if [ -n "$2" ] && [ -n "$3" ]; then
+      say "graphs: $1: $2 ms with, $3 ms without ($(awk -v g="$2" -v e="$3" 'BEGIN { printf "%.2fx", e / g }'))"
+    else
+      say "graphs: $1: no comparison (a benchmark did not report it)"
+    fi
+  }
+  speedup "ViT-S/14 batch 1 fp32" "$(vits_ms "$RES/bench_encoder_fp32.txt")" "$(vits_ms "$RES/bench_encoder_fp32_eager.txt")"
+  speedup "VQ-BeT real robot fp32" "$(vq_ms "$RES/bench_policy_fp32.txt")" "$(vq_ms "$RES/bench_policy_fp32_eager.txt")"
   if python3 -c 'import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)' 2> /dev/null; then
     timeout 200 python3 tools/torch_vit_baseline.py --device cuda --iters 50 > "$RES/bench_torch.txt" 2>&1
     say "bench: PyTorch eager on the same GPU: exit $? (bench_torch.txt)"

@@ -1,7 +1,7 @@
 // pp_bench_encoder: encoder forward latency on the CPU backend.
 //
 //   pp_bench_encoder [--iters 20] [--warmup 3] [--models vits,vitl,dinov3,siglip,vjepa2] [--threads 1,2]
-//                    [--backend cpu|cuda] [--precision fp32|tf32|fp16|bf16] [--device 0]
+//                    [--backend cpu|cuda] [--precision fp32|tf32|fp16|bf16] [--device 0] [--graphs 0|1]
 //
 // Random weights in the exact shapes of the paper's five encoders, at 224:
 // ViT-S/14 (dinov2-small) at batch 1 and 2, WebSSL ViT-L/14 (SwiGLU),
@@ -10,6 +10,9 @@
 // and the achieved GFLOPS (2 * MACs of the GEMMs and attention / median).
 // With --backend cuda the time is host to host: pixels uploaded, tokens
 // downloaded (the camera-encoder's path), on one stream, after warm-up.
+// --graphs 1 (default) runs the forward pass as one recorded CUDA graph per
+// input shape (VitOptions::graphs; no effect on the CPU), 0 eagerly; the
+// "graphs" column says how many were used (0: eager).
 
 #include <algorithm>
 #include <cstdio>
@@ -20,6 +23,7 @@
 #include <vector>
 
 #include "pp/engine/backend.hpp"
+#include "pp/engine/graph_cache.hpp"
 #include "pp/models/vit.hpp"
 #include "pp/util/args.hpp"
 #include "pp/util/error.hpp"
@@ -40,12 +44,14 @@ double vit_gflop(const pp::models::VitConfig& c, int64_t batch, int64_t tokens) 
 
 int main(int argc, char** argv) {
   try {
-    pp::Args args(argc, argv, {"iters", "warmup", "models", "threads", "backend", "precision", "device"}, {});
+    pp::Args args(argc, argv, {"iters", "warmup", "models", "threads", "backend", "precision", "device", "graphs"}, {});
     const std::string backend_kind = args.get("backend", "cpu");
     const std::string precision = args.get("precision", "fp32");
     const int iters = static_cast<int>(args.get_int("iters", 20));
     const int warmup = static_cast<int>(args.get_int("warmup", 3));
     const std::string models = "," + args.get("models", "vits,vitl,dinov3,siglip,vjepa2") + ",";
+    const long long graphs = args.get_int("graphs", 1);
+    if (graphs != 0 && graphs != 1) throw pp::ConfigError("--graphs: expected 0 or 1, got " + std::to_string(graphs));
     std::vector<int> threads;
     {
       const std::string t = backend_kind == "cuda" ? "1" : args.get("threads", "1,2");
@@ -83,9 +89,10 @@ int main(int argc, char** argv) {
         for (int t : threads) cases.push_back({m.key, m.name, m.cfg, b, t});
     }
     if (cases.empty()) throw pp::Error("--models: none of vits, vitl, dinov3, siglip, vjepa2 given");
-    std::printf("backend %s, %s products\n", backend_kind.c_str(), precision.c_str());
-    std::printf("%-26s %-12s %5s %7s %10s %10s %8s\n", "model @224", "output", "batch", "threads", "median ms",
-                "p90 ms", "GFLOPS");
+    std::printf("backend %s, %s products, graphs %s\n", backend_kind.c_str(), precision.c_str(),
+                graphs != 0 ? "on" : "off");
+    std::printf("%-26s %-12s %5s %7s %10s %10s %8s %6s\n", "model @224", "output", "batch", "threads", "median ms",
+                "p90 ms", "GFLOPS", "graphs");
     for (const auto& c : cases) {
       const std::string dir = tmp + "/" + c.key;
       if (!std::filesystem::exists(dir + "/model.safetensors")) pp::models::write_random_encoder(dir, c.cfg, 7);
@@ -93,6 +100,7 @@ int main(int argc, char** argv) {
                                               precision, "--");
       pp::models::VitOptions opt;
       opt.max_batch = c.batch;
+      opt.graphs = graphs != 0;
       pp::models::VisionEncoder model(dir, opt, *backend);
       std::vector<float> px(static_cast<size_t>(c.batch * 3 * 224 * 224));
       std::mt19937 rng(1);
@@ -109,9 +117,13 @@ int main(int argc, char** argv) {
       std::sort(ms.begin(), ms.end());
       const double med = ms[ms.size() / 2], p90 = ms[std::min(ms.size() - 1, ms.size() * 9 / 10)];
       const std::string shape = std::to_string(o.grid_h) + "x" + std::to_string(o.grid_w) + "x" + std::to_string(o.dim);
-      std::printf("%-26s %-12s %5lld %7d %10.3f %10.3f %8.0f\n", c.name.c_str(), shape.c_str(),
+      std::printf("%-26s %-12s %5lld %7d %10.3f %10.3f %8.0f %6lld\n", c.name.c_str(), shape.c_str(),
                   static_cast<long long>(c.batch), c.threads, med, p90,
-                  vit_gflop(model.config(), c.batch, o.tokens) / (med / 1e3));
+                  vit_gflop(model.config(), c.batch, o.tokens) / (med / 1e3),
+                  static_cast<long long>(model.graphs().graphs()));
+      if (graphs != 0 && !model.graphs().active() && model.graphs().reason() != "the backend has no graphs") {
+        std::printf("  (graphs not used: %s)\n", model.graphs().reason().c_str());
+      }
       std::fflush(stdout);
     }
     std::filesystem::remove_all(tmp);

@@ -4,12 +4,16 @@
 //   pp_bench_policy [--iters 10] [--warmup 2] [--threads 1,2] [--backend cpu|cuda] [--precision fp32|bf16|...]
 //                   [--configs vqbet-real-robot,vqbet-pusht,dp-pusht-ddim10,dp-pusht-ddpm100]
 //                   [--keep DIR]   (writes the checkpoints there, for tools/torch_policy_baseline.py)
+//                   [--graphs 0|1]
 //
 // Prints median and p90 latency of one inference (trunk + head, all
 // denoising steps for diffusion), the FLOPs as executed (masked attention
 // blocks and unneeded last-layer rows skipped), the FLOPs of the dense
 // computation, and GFLOPS = executed FLOPs / median time. With --backend
 // cuda the time is host to host (features in, actions out) on one stream.
+// --graphs 1 (default): the device regions run as recorded CUDA graphs
+// (Policy::set_graphs; no effect on the CPU), 0 eagerly; the "graphs"
+// column says how many were used (0: eager).
 
 #include <unistd.h>
 
@@ -22,6 +26,7 @@
 #include <vector>
 
 #include "pp/engine/backend.hpp"
+#include "pp/engine/graph_cache.hpp"
 #include "pp/models/policy.hpp"
 #include "pp/util/args.hpp"
 #include "pp/util/error.hpp"
@@ -66,18 +71,20 @@ std::vector<std::string> split(const std::string& s) {
 
 int main(int argc, char** argv) {
   try {
-    pp::Args args(argc, argv, {"iters", "warmup", "threads", "configs", "keep", "backend", "precision", "device"}, {});
+    pp::Args args(argc, argv, {"iters", "warmup", "threads", "configs", "keep", "backend", "precision", "device", "graphs"}, {});
     const std::string kind = args.get("backend", "cpu"), precision = args.get("precision", "fp32");
     const int iters = static_cast<int>(args.get_int("iters", 10));
     const int warmup = static_cast<int>(args.get_int("warmup", 2));
     const auto wanted = split(args.get("configs", "vqbet-real-robot,vqbet-pusht,dp-pusht-ddim10,dp-pusht-ddpm100"));
     const auto threads = split(kind == "cuda" ? "1" : args.get("threads", "1,2"));
-    std::printf("backend %s, %s products\n", kind.c_str(), precision.c_str());
+    const long long graphs = args.get_int("graphs", 1);
+    if (graphs != 0 && graphs != 1) throw pp::ConfigError("--graphs: expected 0 or 1, got " + std::to_string(graphs));
+    std::printf("backend %s, %s products, graphs %s\n", kind.c_str(), precision.c_str(), graphs != 0 ? "on" : "off");
     const std::string root = args.has("keep") ? args.get("keep")
                                               : std::filesystem::temp_directory_path().string() + "/pp-bench-policy-" +
                                                     std::to_string(getpid());
-    std::printf("%-18s %7s %6s %10s %10s %9s %9s %8s\n", "config", "tokens", "thr", "median ms", "p90 ms", "GFLOP",
-                "dense", "GFLOPS");
+    std::printf("%-18s %7s %6s %10s %10s %9s %9s %8s %6s\n", "config", "tokens", "thr", "median ms", "p90 ms",
+                "GFLOP", "dense", "GFLOPS", "graphs");
     for (const auto& name : wanted) {
       const auto cases = all_cases();
       auto it = std::find_if(cases.begin(), cases.end(), [&](const Case& c) { return c.name == name; });
@@ -90,6 +97,7 @@ int main(int argc, char** argv) {
         auto backend = pp::engine::make_backend(kind, static_cast<int>(args.get_int("device", 0)), std::stoi(t),
                                                 precision, "--");
         pp::models::Policy policy(dir, *backend, 1);
+        policy.set_graphs(graphs != 0);
         const auto& pc = policy.config();
         const int64_t P = pc.obs.tokens_per_frame(), T = pc.obs.frames;
         std::vector<float> feats(static_cast<size_t>(T * P * pc.obs.token_dim)), prop(static_cast<size_t>(T * 8));
@@ -111,8 +119,12 @@ int main(int argc, char** argv) {
         std::sort(ms.begin(), ms.end());
         const double med = ms[ms.size() / 2], p90 = ms[std::min(ms.size() - 1, ms.size() * 9 / 10)];
         const double gf = policy.last_run_flops() / 1e9, dense = policy.dense_flops(c.opt) / 1e9;
-        std::printf("%-18s %7lld %6s %10.3f %10.3f %9.2f %9.2f %8.0f\n", c.name.c_str(),
-                    static_cast<long long>(T * P), t.c_str(), med, p90, gf, dense, gf / (med / 1e3));
+        std::printf("%-18s %7lld %6s %10.3f %10.3f %9.2f %9.2f %8.0f %6lld\n", c.name.c_str(),
+                    static_cast<long long>(T * P), t.c_str(), med, p90, gf, dense, gf / (med / 1e3),
+                    static_cast<long long>(policy.graphs().graphs()));
+        if (graphs != 0 && !policy.graphs().active() && policy.graphs().reason() != "the backend has no graphs") {
+          std::printf("  (graphs not used: %s)\n", policy.graphs().reason().c_str());
+        }
         std::fflush(stdout);
       }
     }
