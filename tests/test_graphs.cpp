@@ -573,7 +573,7 @@ TEST(CudaGraphs, RecordingRefusesCopiesAndUnconvertedWeights) {
     std::vector<float> y(6);
     be->download(y.data(), t.y.data(), 6);
     const auto want = TinyRegion::expected(x.data());
-    EXPECT_LE(max_abs_diff(y.data(), want.data(), 6), 0.1);
+    EXPECT_LE(max_abs_diff(y.data(), want.data(), 6), 0.25) << "bf16 products, outputs up to ~50";
     be->clear_weight_cache();
     EXPECT_NE(error_of([&] { be->replay(*g); }).find("clear_weight_cache"), std::string::npos);
   }
