@@ -579,6 +579,25 @@ TEST(CudaGraphs, RecordingRefusesCopiesAndUnconvertedWeights) {
   }
 }
 
+// The converted copy of a weight goes when the weight's buffer is freed
+// (at the backend's next linear() / prepare_weight()), not at the end of the
+// backend; memory that is not a DeviceBuffer stays cached.
+TEST(CudaBackendCache, FreedWeightsLeaveTheReducedPrecisionCache) {
+  PP_REQUIRE_GPU();
+  auto be = pp::engine::make_cuda_backend(0, pp::engine::GemmPrecision::kFp16);
+  auto keep = be->allocate(16 * 16);
+  {
+    auto gone = be->allocate(16 * 16);
+    be->prepare_weight(gone.data(), 16, 16);
+    be->prepare_weight(keep.data(), 16, 16);
+    EXPECT_EQ(be->cached_weights(), 2u);
+  }
+  be->prepare_weight(keep.data(), 16, 16);  // a cache hit, which drops the freed one's copy
+  EXPECT_EQ(be->cached_weights(), 1u);
+  be->clear_weight_cache();
+  EXPECT_EQ(be->cached_weights(), 0u);
+}
+
 TEST(CudaGraphs, EncoderGraphsOnEqualOff) {
   PP_REQUIRE_GPU();
   auto be = pp::engine::make_cuda_backend(0, pp::engine::GemmPrecision::kFp32);

@@ -758,6 +758,8 @@ class CudaBackendImpl final : public CudaBackend {
     ++cache_epoch_;  // graphs recorded before read the freed copies
   }
 
+  size_t cached_weights() const noexcept override { return weights_.size(); }
+
   std::unique_ptr<Graph> record(const std::function<void()>& enqueue) override {
     not_recording("record (recordings do not nest)");
     DeviceScope ds(device_);

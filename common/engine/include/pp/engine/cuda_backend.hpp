@@ -90,6 +90,8 @@ class CudaBackend : public Backend {
   /// No-op for fp32/tf32.
   virtual void prepare_weight(const float* W, int64_t N, int64_t K) = 0;
   virtual void clear_weight_cache() = 0;
+  /// How many converted weights the cache holds now (0 for fp32/tf32).
+  virtual size_t cached_weights() const noexcept = 0;
 };
 
 /// A CUDA backend on `device` with the given product precision. Makes
