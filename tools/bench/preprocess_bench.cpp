@@ -120,6 +120,7 @@ int main(int argc, char** argv) {
               cpu.run(ptrs[static_cast<size_t>(v)], h, w, pp::vision::ChannelOrder::kBGR, pinned.data() + v * per);
             }
             be->upload(dst.data(), pinned.data(), views * per);
+            be->synchronize();  // the copy is done (and the pinned source free) before the next iteration
           });
           pp::vision::DevicePreprocessor dp(cfg, *be);
           const Stats g = time_ms(warmup, iters, [&] {

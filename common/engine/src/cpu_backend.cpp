@@ -19,6 +19,12 @@
 
 namespace pp::engine {
 
+Buffer Backend::allocate_host(int64_t n) {
+  auto owner = std::make_shared<std::vector<float>>(static_cast<size_t>(n > 0 ? n : 1), 0.0f);
+  float* p = owner->data();
+  return Buffer(p, n, std::move(owner));
+}
+
 namespace {
 
 using ArrMap = Eigen::Map<Eigen::ArrayXf>;

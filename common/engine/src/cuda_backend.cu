@@ -700,6 +700,15 @@ class CudaBackendImpl final : public CudaBackend {
     return Buffer(p, n, std::move(owner));
   }
 
+  Buffer allocate_host(int64_t n) override {
+    not_recording("allocate_host");
+    DeviceScope ds(device_);
+    auto owner = std::make_shared<PinnedBuffer>(n > 0 ? n : 1);
+    float* p = owner->data();
+    std::fill(p, p + (n > 0 ? n : 1), 0.0f);
+    return Buffer(p, n, std::move(owner));
+  }
+
   void upload(float* dst, const float* src, int64_t n) override {
     if (n < 0) throw Error("cuda upload: negative count");
     upload_bytes(dst, src, static_cast<size_t>(n) * sizeof(float));
@@ -712,8 +721,11 @@ class CudaBackendImpl final : public CudaBackend {
     not_recording("upload");
     if (bytes == 0) return;
     DeviceScope ds(device_);
+    // No wait: from pageable memory the runtime has staged the source when
+    // this returns; page-locked sources are read by DMA later, which the
+    // seam's contract covers (unchanged until the next download/synchronize).
+    // The device-side order is the stream's.
     PP_CHECK(cudaMemcpyAsync(dst, src, bytes, cudaMemcpyHostToDevice, stream_));
-    PP_CHECK(cudaStreamSynchronize(stream_));
   }
   void download_bytes(void* dst, const void* src, size_t bytes) override {
     not_recording("download");

@@ -117,7 +117,7 @@ class Weights {
 // `host` (on the CPU backend both are the same array, so the explicit
 // upload()/download() calls around host work copy nothing).
 struct Work {
-  Tensor host;
+  engine::Buffer host;  // host side (page-locked on a CUDA backend)
   float* p = nullptr;
   float* h() noexcept { return host.data(); }
 };
@@ -222,10 +222,13 @@ struct Policy::Impl {
   // Backend memory for n floats; `host_side`: also readable on the host.
   Work work(int64_t n, bool host_side = false) {
     Work w;
-    if (be.host_memory() || host_side) w.host = Tensor({std::max<int64_t>(n, 1)});
+    const int64_t n1 = std::max<int64_t>(n, 1);
     if (be.host_memory()) {
+      w.host = be.allocate(n1);
+      std::fill(w.host.data(), w.host.data() + n1, 0.0f);
       w.p = w.host.data();
     } else {
+      if (host_side) w.host = be.allocate_host(n1);
       memory.push_back(be.allocate(n));
       w.p = memory.back().data();
     }

@@ -105,8 +105,14 @@ class Backend {
   virtual bool host_memory() const noexcept = 0;
   /// Backend memory for n floats. Call at load, not per inference.
   virtual Buffer allocate(int64_t n) = 0;
+  /// Host memory for n floats that upload() and download() move fastest
+  /// (page-locked on CUDA, ordinary memory by default). Call at load.
+  virtual Buffer allocate_host(int64_t n);
   /// Host -> backend memory copy of n floats, after the work enqueued
-  /// before it; returns when `src_host` may be reused.
+  /// before it. Returns without waiting for the device: ordinary (pageable)
+  /// `src_host` memory may be reused at once; page-locked memory (a CUDA
+  /// PinnedBuffer, copied straight by DMA) must stay unchanged until the
+  /// next download() or synchronize().
   virtual void upload(float* dst, const float* src_host, int64_t n) = 0;
   /// Backend memory -> host copy of n floats, after the work enqueued
   /// before it; returns when the values are in `dst_host`.

@@ -71,7 +71,7 @@ class CudaBackend : public Backend {
   virtual void* stream() const noexcept = 0;
 
   // synchronize(), upload(), download(), allocate() and host_memory() (false)
-  // are the seam's (backend.hpp); upload/download wait for the copy.
+  // are the seam's (backend.hpp); upload enqueues the copy (see the seam for page-locked sources), download waits for it.
   // upload_bytes() is the seam's too.
   virtual void download_bytes(void* dst_host, const void* src_device, size_t bytes) = 0;
 
