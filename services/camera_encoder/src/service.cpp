@@ -170,6 +170,7 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, con
                                                                                    : models::PosEmbedInterpolation::kSize;
   mo.rope_grid = enc.rope_grid() == config::EncoderSpec::CONFIG ? models::RopeGrid::kConfig : models::RopeGrid::kActual;
   mo.max_batch = views;
+  mo.graphs = enc.cuda_graphs();
   mo.image_h = e->image_h;
   mo.image_w = e->image_w;
   e->model = std::make_unique<models::VisionEncoder>(enc.model_dir(), mo, *e->backend);

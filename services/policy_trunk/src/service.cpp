@@ -422,6 +422,7 @@ PolicyService::PolicyService(const config::PolicyTrunkConfig& cfg) : impl_(std::
     } catch (const Error& e) {
       throw ConfigError("policies[" + std::to_string(i) + "] (" + reg.checkpoint_dir() + "): " + e.what());
     }
+    sl.policy->set_graphs(cfg.cuda_graphs());
     const auto& c = sl.policy->config();
     if (c.encoder_id != reg.encoder_id()) {
       throw ConfigError("policies[" + std::to_string(i) + "].encoder_id: \"" + reg.encoder_id() +
