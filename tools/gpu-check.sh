@@ -115,7 +115,7 @@ if [ "${PP_GPU_CHECK_MODE:-auto}" = engine-only ]; then
 elif configure build-gpu; then
   MODE="full"
   BUILD_DIR=build-gpu
-  TARGET="pp_tests pp_bench_encoder pp_bench_policy"
+  TARGET="pp_tests pp_bench_encoder pp_bench_policy pp_bench_preprocess"
   BIN=build-gpu/tests/pp_tests
   say "configure: full build in build-gpu/ ($(elapsed) s)"
 else
@@ -216,6 +216,10 @@ if [ "$MODE" = full ] && [ "${SKIPPED:-0}" -eq 0 ] && [ "${PASSED:-0}" -gt 0 ]; 
     say "bench: pp_bench_policy --backend cuda --precision $prec: exit $? (bench_policy_$prec.txt)"
     sed 's/^/       /' "$RES/bench_policy_$prec.txt" >> "$SUMMARY"
   done
+  timeout 120 build-gpu/tools/pp_bench_preprocess --backend cuda --iters 200 --warmup 20 \
+    > "$RES/bench_preprocess.txt" 2>&1
+  say "bench: pp_bench_preprocess --backend cuda: exit $? (bench_preprocess.txt)"
+  sed 's/^/       /' "$RES/bench_preprocess.txt" >> "$SUMMARY"
   timeout 60 build-gpu/tools/pp_bench_encoder --backend cuda --precision fp32 --models vits --graphs 0 --iters 50 \
     --warmup 10 > "$RES/bench_encoder_fp32_eager.txt" 2>&1
   say "bench: pp_bench_encoder --backend cuda --precision fp32 --models vits --graphs 0: exit $? (bench_encoder_fp32_eager.txt)"
