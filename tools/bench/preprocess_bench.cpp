@@ -9,7 +9,8 @@
 // random bytes per iteration:
 //   cpu          Preprocessor::run per view into host memory (single thread);
 //   cpu+upload   (--backend cuda) the same into page-locked memory, then the
-//                upload into device memory: the camera-encoder's path today;
+//                upload into device memory: the camera-encoder's path with
+//                encoder.preprocess_on_device false;
 //   gpu          (--backend cuda) DevicePreprocessor::run into device memory
 //                plus synchronize(): staging copy, upload, both kernels.
 // Median and p90 in milliseconds, after warm-up.
