@@ -108,10 +108,10 @@ def attention(q, k, v, heads, allowed=None):
     return (torch.softmax(s, dim=-1) @ v).transpose(1, 2).reshape(b, tq, e)
 
 
-def trunk_mask(kind, frames, per_frame):
+def trunk_mask(kind, frames, per_frame, device=None):
     n = frames * per_frame
-    i = torch.arange(n)[:, None]
-    j = torch.arange(n)[None, :]
+    i = torch.arange(n, device=device)[:, None]
+    j = torch.arange(n, device=device)[None, :]
     if kind == "block_causal":
         return (j // per_frame) <= (i // per_frame)
     if kind == "token_causal":
@@ -192,7 +192,7 @@ class Trunk(nn.Module):
         if p != self.per_frame:
             raise ValueError(f"features: expected {self.per_frame} tokens per frame, got {p}")
         x = self.input(self.tokens(features, goal, proprio)) + self.pos_embed[: t * p]
-        allowed = trunk_mask(self.mask_kind, t, p)
+        allowed = trunk_mask(self.mask_kind, t, p, x.device)
         for blk in self.blocks:
             x = blk(x, allowed)
         if self.ln_f is not None:
@@ -246,11 +246,17 @@ class VqBetHead(nn.Module):
         if argmax:
             return logits.argmax(dim=-1)
         probs = torch.softmax(logits / temperature, dim=-1)
+        if probs.device.type != "cpu" and (generator is None or generator.device.type == "cpu"):
+            # Drawn on the CPU (the given CPU generator, else the global CPU
+            # RNG), so the codes are the ones a CPU run draws.
+            return torch.multinomial(probs.cpu(), 1, generator=generator)[:, 0].to(probs.device)
         return torch.multinomial(probs, 1, generator=generator)[:, 0]
 
     def forward(self, r, codes=None, argmax=False, temperature=1.0, generator=None):
         """r [N, in]; codes [N, G] to inject. Returns actions [N,W,A], logits [N,G,C], codes [N,G]."""
         n = r.shape[0]
+        if codes is not None:
+            codes = codes.to(r.device)
         if self.sequential:
             l1 = mlp_forward(self.bin1, r)
             c1 = codes[:, 0] if codes is not None else self.choose(l1, temperature, argmax, generator)
@@ -265,8 +271,9 @@ class VqBetHead(nn.Module):
             else:
                 chosen = self.choose(logits.reshape(n * self.G, self.C), temperature, argmax, generator).view(n, self.G)
         offsets = mlp_forward(self.offset, r).view(n, self.G, self.C, self.W * self.A)
-        picked = offsets[torch.arange(n)[:, None], torch.arange(self.G)[None, :], chosen].sum(dim=1)
-        latent = self.codebooks[torch.arange(self.G)[None, :], chosen].sum(dim=1)
+        rows, groups = torch.arange(n, device=r.device)[:, None], torch.arange(self.G, device=r.device)[None, :]
+        picked = offsets[rows, groups, chosen].sum(dim=1)
+        latent = self.codebooks[groups, chosen].sum(dim=1)
         actions = mlp_forward(self.decoder, latent) * self.act_scale + picked
         return actions.view(n, self.W, self.A), logits, chosen
 
@@ -300,10 +307,10 @@ class DecoderLayer(nn.Module):
         return x + self.ff2(F.gelu(self.ff1(self.norm3(x))))
 
 
-def sinusoidal(t, dim):
+def sinusoidal(t, dim, device=None):
     half = dim // 2
-    f = torch.exp(torch.arange(half, dtype=torch.float32) * -(math.log(10000) / (half - 1)))
-    a = torch.as_tensor(t, dtype=torch.float32).reshape(-1, 1) * f[None, :]
+    f = torch.exp(torch.arange(half, dtype=torch.float32, device=device) * -(math.log(10000) / (half - 1)))
+    a = torch.as_tensor(t, dtype=torch.float32, device=device).reshape(-1, 1) * f[None, :]
     return torch.cat([a.sin(), a.cos()], dim=-1)
 
 
@@ -350,21 +357,21 @@ class DiffusionHead(nn.Module):
         m = trunk_out if self.cond_obs_emb is None else self.cond_obs_emb(trunk_out)
         return self.encode_cond(m)
 
-    def masks(self, mem_tokens):
+    def masks(self, mem_tokens, device=None):
         if not self.causal:
             return None, None
-        t = torch.arange(self.horizon)[:, None]
-        self_mask = torch.arange(self.horizon)[None, :] <= t
-        j = torch.arange(mem_tokens - 1)[None, :]
+        t = torch.arange(self.horizon, device=device)[:, None]
+        self_mask = torch.arange(self.horizon, device=device)[None, :] <= t
+        j = torch.arange(mem_tokens - 1, device=device)[None, :]
         obs = (j // self.per_frame) <= t
-        return self_mask, torch.cat([torch.ones(self.horizon, 1, dtype=torch.bool), obs], dim=1)
+        return self_mask, torch.cat([torch.ones(self.horizon, 1, dtype=torch.bool, device=device), obs], dim=1)
 
     def denoise(self, sample, t, obs_memory):
         """epsilon for sample [B,H,A] at timestep t."""
         b = sample.shape[0]
-        tm = self.encode_cond(sinusoidal(t, self.E) + self.time_pos_emb)
+        tm = self.encode_cond(sinusoidal(t, self.E, sample.device) + self.time_pos_emb)
         memory = torch.cat([tm[:, None, :].expand(b, 1, self.E), obs_memory], dim=1)
-        self_mask, mem_mask = self.masks(memory.shape[1])
+        self_mask, mem_mask = self.masks(memory.shape[1], sample.device)
         x = self.input_emb(sample) + self.pos_emb[: sample.shape[1]]
         for layer in self.layers:
             x = layer(x, memory, self_mask, mem_mask)
@@ -420,12 +427,16 @@ class Policy(nn.Module):
         h = self.cfg["head"]
         sched = NoiseScheduler(scheduler or h.get("scheduler", "ddim"), h.get("train_steps", 100),
                                h.get("beta_schedule", "squaredcos_cap_v2"), h.get("clip_sample", True),
-                               h.get("prediction", "epsilon"))
+                               h.get("prediction", "epsilon"), device=features.device)
         ts = sched.set_timesteps(steps or h.get("inference_steps", 10))
         b = features.shape[0]
         shape = (b, self.head.horizon, self.head.A)
         if noise is None:
-            noise = torch.randn((b, 1 + len(ts)) + shape[1:], generator=generator)
+            # Drawn on the CPU unless the generator is another device's, then
+            # moved: a GPU run gets the noise a CPU run draws.
+            noise = torch.randn((b, 1 + len(ts)) + shape[1:], generator=generator,
+                                device=generator.device if generator is not None else "cpu")
+        noise = noise.to(features.device)
         memory = self.head.memory(out)
         x = noise[:, 0]
         for i, t in enumerate(ts):

@@ -16,10 +16,13 @@ def squaredcos_cap_v2(n, max_beta=0.999):
 
 
 class NoiseScheduler:
-    """kind: "ddpm" or "ddim". Noise for DDPM steps comes from `noise_fn(shape)`."""
+    """kind: "ddpm" or "ddim". Noise for DDPM steps comes from `noise_fn(shape)`.
+    device: where the schedule's tensors live (that of the samples; the
+    schedule is computed on the CPU and moved, so its values do not depend
+    on it)."""
 
     def __init__(self, kind, train_steps=100, beta_schedule="squaredcos_cap_v2", clip_sample=True,
-                 prediction="epsilon"):
+                 prediction="epsilon", device=None):
         if kind not in ("ddpm", "ddim"):
             raise ValueError(f"scheduler: expected ddpm or ddim, got {kind!r}")
         if beta_schedule != "squaredcos_cap_v2":
@@ -29,8 +32,10 @@ class NoiseScheduler:
         self.kind = kind
         self.train_steps = train_steps
         self.clip_sample = clip_sample
-        self.betas = squaredcos_cap_v2(train_steps)
-        self.alphas_cumprod = torch.cumprod(1.0 - self.betas, dim=0)
+        betas = squaredcos_cap_v2(train_steps)
+        alphas_cumprod = torch.cumprod(1.0 - betas, dim=0)
+        self.betas = betas.to(device) if device is not None else betas
+        self.alphas_cumprod = alphas_cumprod.to(device) if device is not None else alphas_cumprod
         self.timesteps = []
 
     def set_timesteps(self, steps):
@@ -48,7 +53,7 @@ class NoiseScheduler:
         return self.timesteps[i + 1] if i + 1 < len(self.timesteps) else -1
 
     def step(self, eps, t, sample, noise=None):
-        one = torch.tensor(1.0)
+        one = torch.tensor(1.0, device=self.alphas_cumprod.device)
         prev = self._prev(t)
         a_t = self.alphas_cumprod[t]
         a_prev = self.alphas_cumprod[prev] if prev >= 0 else one
