@@ -90,15 +90,30 @@ find_package(Threads REQUIRED)
 set(PP_SOURCE_DIR ${CMAKE_CURRENT_SOURCE_DIR})
 
 if(PP_ENGINE_ONLY)
-  # The engine and its CUDA parity tests alone (tools/gpu-check.sh on a GPU
-  # host that lacks the rest of the build's packages).
+  # The engine, the model definitions and preprocessing with their tests
+  # (the CUDA parity tests among them) alone: tools/gpu-check.sh on a GPU
+  # host that lacks the rest of the build's packages (DDS, protobuf,
+  # spdlog, OpenCV). The test files are the full build's; only tests that
+  # start a service or tool are left out (#ifdef on their program's path).
   add_subdirectory(common/util)
   add_subdirectory(common/engine)
+  add_subdirectory(common/models)
+  add_subdirectory(common/vision)
   if(PP_BUILD_TESTS)
     find_package(GTest REQUIRED)
-    add_executable(pp_cuda_tests tests/test_cuda.cpp)
-    target_link_libraries(pp_cuda_tests PRIVATE pp::engine GTest::gtest GTest::gtest_main pp::warnings)
+    add_executable(pp_cuda_tests tests/test_cuda.cpp tests/test_engine.cpp tests/test_encoders.cpp
+      tests/test_policy.cpp tests/test_graphs.cpp tests/test_vision.cpp tests/device_emulation.cpp
+      tests/alloc_counter.cpp tests/support_core.cpp)
+    target_link_libraries(pp_cuda_tests PRIVATE pp::engine pp::models pp::vision GTest::gtest GTest::gtest_main
+      pp::warnings)
+    target_compile_definitions(pp_cuda_tests PRIVATE PP_TEST_SOURCE_DIR="${PP_SOURCE_DIR}")
   endif()
+  # The benchmarks that need nothing else, where the full build puts them.
+  foreach(b encoder policy preprocess)
+    add_executable(pp_bench_${b} tools/bench/${b}_bench.cpp)
+    target_link_libraries(pp_bench_${b} PRIVATE pp::models pp::vision pp::engine pp::util pp::warnings)
+    set_target_properties(pp_bench_${b} PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/tools)
+  endforeach()
   return()
 endif()
 

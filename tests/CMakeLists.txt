@@ -10,7 +10,7 @@ endif()
 add_executable(pp_test_peer peer.cpp)
 target_link_libraries(pp_test_peer PRIVATE pp_tool_common)
 
-add_executable(pp_tests support.cpp alloc_counter.cpp test_dds.cpp test_config.cpp test_tools.cpp test_engine.cpp test_cuda.cpp test_encoders.cpp test_vision.cpp test_camera_encoder.cpp
+add_executable(pp_tests support.cpp support_core.cpp alloc_counter.cpp test_dds.cpp test_config.cpp test_tools.cpp test_engine.cpp test_cuda.cpp test_encoders.cpp test_vision.cpp test_camera_encoder.cpp
   test_policy.cpp test_policy_trunk.cpp
   test_franka_bridge.cpp test_pipeline.cpp
   device_emulation.cpp test_graphs.cpp)

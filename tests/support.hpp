@@ -11,6 +11,7 @@
 #include "pp/dds/participant.hpp"
 #include "pp/dds/waitset.hpp"
 #include "pp/util/error.hpp"
+#include "support_core.hpp"
 #include "pp/util/time.hpp"
 
 namespace pp::test {
@@ -38,7 +39,6 @@ inline std::vector<std::string> dds_args(const pp::dds::ParticipantOptions& o) {
 
 inline std::string peer_path() { return PP_TEST_PEER; }
 inline std::string ppctl_path() { return PP_TEST_PPCTL; }
-inline std::string source_dir() { return PP_TEST_SOURCE_DIR; }
 
 /// Dispatches `ws` until `done()` or `timeout_ns`; returns done().
 inline bool dispatch_until(pp::dds::WaitSet& ws, const std::function<bool()>& done, int64_t timeout_ns) {
@@ -51,25 +51,8 @@ inline bool dispatch_until(pp::dds::WaitSet& ws, const std::function<bool()>& do
   return true;
 }
 
-/// The message of the pp::Error (ConfigError included) that `fn` throws, or
-/// "(no error)".
-inline std::string error_of(const std::function<void()>& fn) {
-  try {
-    fn();
-  } catch (const pp::Error& e) {
-    return e.what();
-  }
-  return "(no error)";
-}
-
 /// Runs `ppctl` on the DDS domain and partition of `o` with `args` (shell
 /// words); returns its exit code, its output into *output.
 int ppctl(const pp::dds::ParticipantOptions& o, const std::string& args, std::string* output);
-
-/// A fresh temporary folder (removed by the caller if it wants).
-std::string temp_dir();
-
-/// Runs a command (sh -c), returns exit code; stdout+stderr into *output.
-int run_command(const std::string& cmd, std::string* output);
 
 }  // namespace pp::test

@@ -14,7 +14,7 @@
 #include "pp/engine/safetensors.hpp"
 #include "pp/models/vit.hpp"
 #include "pp/vision/preprocess.hpp"
-#include "support.hpp"
+#include "support_core.hpp"
 
 namespace {
 

@@ -14,7 +14,7 @@
 #include "pp/engine/interpolate.hpp"
 #include "pp/engine/safetensors.hpp"
 #include "pp/models/vit.hpp"
-#include "support.hpp"
+#include "support_core.hpp"
 
 namespace {
 
@@ -267,6 +267,7 @@ TEST(Backend, BlockCausalMaskLetsTokensSeeTheirFrameAndEarlierOnes) {
 }  // namespace
 
 namespace {
+#ifdef PP_TEST_PP_ENCODE  // the tool is not built in the engine-only GPU test build
 // pp_encode end to end on a golden case: its output file matches the golden outputs.
 TEST(PpEncode, WritesTokensThatMatchTheGoldenCase) {
   auto dir = pp::test::temp_dir();
@@ -290,6 +291,7 @@ TEST(PpEncode, WritesTokensThatMatchTheGoldenCase) {
   EXPECT_NE(out.find("expected size or offset, got 'cubic'"), std::string::npos) << out;
   fs::remove_all(dir);
 }
+#endif
 }  // namespace
 
 #include "alloc_counter.hpp"

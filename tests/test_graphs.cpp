@@ -25,7 +25,7 @@
 #include "pp/engine/safetensors.hpp"
 #include "pp/models/policy.hpp"
 #include "pp/models/vit.hpp"
-#include "support.hpp"
+#include "support_core.hpp"
 
 namespace {
 

@@ -15,7 +15,7 @@
 #include "pp/engine/cuda_backend.hpp"
 #include "pp/engine/safetensors.hpp"
 #include "pp/models/policy.hpp"
-#include "support.hpp"
+#include "support_core.hpp"
 
 namespace fs = std::filesystem;
 using pp::engine::SafeTensorsFile;
@@ -360,6 +360,7 @@ TEST(PolicyRandom, WrittenRandomCheckpointLoadsAndRoundTripsItsConfig) {
   EXPECT_NE(p.fingerprint(), 0u);
 }
 
+#ifdef PP_TEST_POLICY_RUN  // the tool is not built in the engine-only GPU test build
 TEST(PolicyRunCli, WritesActionsLogitsAndCodes) {
   const std::string dir = policy_data("vqbet_global_p1");
   const std::string out = pp::test::temp_dir() + "/out.safetensors";
@@ -385,6 +386,7 @@ TEST(PolicyRunCli, WritesActionsLogitsAndCodes) {
             2);
   EXPECT_NE(log.find("expected shape [1..5, 1, 16], got [2, 3, 16]"), std::string::npos) << log;
 }
+#endif
 
 }  // namespace
 

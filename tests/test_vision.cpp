@@ -8,7 +8,7 @@
 #include <fstream>
 
 #include "pp/vision/preprocess.hpp"
-#include "support.hpp"
+#include "support_core.hpp"
 
 namespace {
 
