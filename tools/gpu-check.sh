@@ -187,7 +187,10 @@ say "build: $TARGET in $(( $(date +%s) - B0 )) s ($MODE); warnings: $(grep -c 'w
 # configurations host to host on the GPU (pp_bench_encoder / pp_bench_policy
 # --backend cuda, fp32 and bf16 products), next to PyTorch
 # eager on the same GPU and shapes (tools/torch_vit_baseline.py --device
-# cuda), after the tests. CudaTiming.* times the operators at ViT-S shapes.
+# cuda; tools/torch_policy_baseline.py --device cuda on the checkpoints
+# that pp_bench_policy --keep writes into build-gpu/policy-ckpts, ~250 MB,
+# not into the results), after the tests. CudaTiming.* times the operators
+# at ViT-S shapes.
 # The benchmarks run with CUDA graphs (the default, --graphs 1); ViT-S/14 and
 # the VQ-BeT real-robot policy also once eagerly (--graphs 0, fp32), and the
 # summary gives the graphs' speed-up on the same GPU.
@@ -206,13 +209,17 @@ grep -E '^\[ +(OK|FAILED) +\] Cuda' "$RES/cuda_tests.log" | sed 's/^/       /' >
 grep -E '^\[ timing \]' "$RES/cuda_tests.log" | tee -a "$SUMMARY"
 
 if [ "$MODE" = full ] && [ "${SKIPPED:-0}" -eq 0 ] && [ "${PASSED:-0}" -gt 0 ]; then
+  # The policy checkpoints (random weights) for the PyTorch baseline below:
+  # outside $RES, so they are not copied back; fresh, so never stale.
+  POLICY_CKPTS=$ROOT/$BUILD_DIR/policy-ckpts
+  rm -rf "$POLICY_CKPTS"
   for prec in fp32 bf16; do
     timeout 120 build-gpu/tools/pp_bench_encoder --backend cuda --precision "$prec" --iters 50 --warmup 10 \
       > "$RES/bench_encoder_$prec.txt" 2>&1
     say "bench: pp_bench_encoder --backend cuda --precision $prec: exit $? (bench_encoder_$prec.txt)"
     sed 's/^/       /' "$RES/bench_encoder_$prec.txt" >> "$SUMMARY"
     timeout 150 build-gpu/tools/pp_bench_policy --backend cuda --precision "$prec" --iters 30 --warmup 5 \
-      > "$RES/bench_policy_$prec.txt" 2>&1
+      --keep "$POLICY_CKPTS" > "$RES/bench_policy_$prec.txt" 2>&1
     say "bench: pp_bench_policy --backend cuda --precision $prec: exit $? (bench_policy_$prec.txt)"
     sed 's/^/       /' "$RES/bench_policy_$prec.txt" >> "$SUMMARY"
   done
@@ -245,9 +252,18 @@ if [ "$MODE" = full ] && [ "${SKIPPED:-0}" -eq 0 ] && [ "${PASSED:-0}" -gt 0 ]; 
     timeout 200 python3 tools/torch_vit_baseline.py --device cuda --iters 50 > "$RES/bench_torch.txt" 2>&1
     say "bench: PyTorch eager on the same GPU: exit $? (bench_torch.txt)"
     sed 's/^/       /' "$RES/bench_torch.txt" >> "$SUMMARY"
+    if ls "$POLICY_CKPTS"/*/model.safetensors > /dev/null 2>&1; then
+      timeout 200 python3 tools/torch_policy_baseline.py --dir "$POLICY_CKPTS" --device cuda --iters 20 --warmup 3 \
+        > "$RES/bench_torch_policy.txt" 2>&1
+      say "bench: PyTorch eager policy reference on the same GPU and checkpoints: exit $? (bench_torch_policy.txt)"
+      sed 's/^/       /' "$RES/bench_torch_policy.txt" >> "$SUMMARY"
+    else
+      say "bench: pp_bench_policy --keep wrote no checkpoints into $POLICY_CKPTS: no PyTorch policy baseline"
+    fi
   else
     say "bench: PyTorch with CUDA not importable here: no same-GPU baseline"
   fi
+  rm -rf "$POLICY_CKPTS"
 fi
 
 if [ "$RC" -ne 0 ]; then
