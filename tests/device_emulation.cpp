@@ -16,6 +16,7 @@ namespace pp::test {
 using pp::engine::Activation;
 using pp::engine::AttentionMask;
 using pp::engine::RopePairing;
+using pp::engine::SamplerStep;
 
 namespace {
 std::atomic<uint64_t> next_id{1};
@@ -174,6 +175,12 @@ void DeviceLikeBackend::patch_embed(const float* pixels, int64_t B, int64_t C, i
                                     const float* weight, const float* bias, int64_t D, float* scratch, float* out) {
   auto* c = cpu_.get();
   issue([=] { c->patch_embed(pixels, B, C, H, W, p, weight, bias, D, scratch, out); });
+}
+
+void DeviceLikeBackend::sampler_step(float* x, const float* eps, int64_t n, const SamplerStep& k,
+                                     const float* noise) {
+  auto* c = cpu_.get();
+  issue([=] { c->sampler_step(x, eps, n, k, noise); });
 }
 
 }  // namespace pp::test

@@ -68,6 +68,8 @@ class DeviceLikeBackend final : public pp::engine::Backend {
             const float* cos, const float* sin, int64_t rot_dims, pp::engine::RopePairing pairing) override;
   void patch_embed(const float* pixels, int64_t B, int64_t C, int64_t H, int64_t W, int64_t p, const float* weight,
                    const float* bias, int64_t D, float* scratch, float* out) override;
+  void sampler_step(float* x, const float* eps, int64_t n, const pp::engine::SamplerStep& k,
+                    const float* noise) override;
 
   bool recording() const noexcept { return recording_; }
   /// Operator calls run directly, recorded, and run by replays.

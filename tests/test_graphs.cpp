@@ -506,7 +506,9 @@ TEST(Graphs, PolicyWarmUpRecordsAndRunsReplayWithoutAllocating) {
     for (int i = 0; i < 3; ++i) p.run(in, opt);
     EXPECT_EQ(pp::test::AllocCounter::stop(), 0u) << name;
     const bool vq = p.config().head == pp::models::HeadKind::kVqBet;
-    EXPECT_EQ(be.eager_ops() - eager, vq ? 3 * p.config().vqbet.groups : 0) << name;
+    // Eager per run: VQ-BeT's offset rows of the chosen codes (one product
+    // per group); the diffusion sampler's update after each denoiser step.
+    EXPECT_EQ(be.eager_ops() - eager, 3 * (vq ? p.config().vqbet.groups : p.config().diffusion.inference_steps)) << name;
     EXPECT_GT(p.graphs().replays(), replays) << name;
     EXPECT_EQ(p.graphs().graphs(), graphs_after_warm_up) << name << ": nothing recorded after warm-up";
   }

@@ -198,6 +198,22 @@ class CpuBackend final : public Backend {
     });
   }
 
+  void sampler_step(float* x, const float* eps, int64_t n, const SamplerStep& k, const float* noise) override {
+    // Small (horizon x action dim): one thread, in the order of the scalar reference.
+    for (int64_t i = 0; i < n; ++i) {
+      const float e = eps[i];
+      float x0 = (x[i] - k.sb * e) / k.sa;
+      if (k.clip) x0 = std::min(1.0f, std::max(-1.0f, x0));
+      if (k.ddim) {
+        x[i] = k.sap * x0 + k.s1ap * e;
+      } else {
+        float v = k.c0 * x0 + k.c1 * x[i];
+        if (noise != nullptr) v += k.sd * noise[i];
+        x[i] = v;
+      }
+    }
+  }
+
   void rope(float* x, int64_t ldx, int64_t B, int64_t T, int64_t first, int64_t heads, int64_t hd, const float* cos,
             const float* sin, int64_t R, RopePairing pairing) override {
     const int64_t n = T - first;

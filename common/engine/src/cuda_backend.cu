@@ -47,6 +47,7 @@
 #include <utility>
 #include <vector>
 
+#include "cuda_device_scope.cuh"
 #include "pp/engine/cuda_backend.hpp"
 #include "pp/util/error.hpp"
 
@@ -82,64 +83,7 @@ int to_int(int64_t v, const char* what) {
   return static_cast<int>(v);
 }
 
-// Whether the calling thread has a current CUDA context, i.e. has chosen a
-// device (cudaSetDevice, or a runtime call that made one current). The
-// runtime cannot tell: cudaGetDevice reads 0 on a thread that chose none.
-// The driver's cuCtxGetCurrent can; it is looked up at run time, because
-// linking libcuda would make every binary need a GPU driver just to start.
-// Unknown (no such entry point): true, so the caller restores as before.
-bool thread_has_context() noexcept {
-  static const PFN_cuCtxGetCurrent_v4000 get = [] {
-    void* fn = nullptr;
-    cudaDriverEntryPointQueryResult found{};
-    if (cudaGetDriverEntryPointByVersion("cuCtxGetCurrent", &fn, 4000, cudaEnableDefault, &found) != cudaSuccess ||
-        found != cudaDriverEntryPointSuccess) {
-      cudaGetLastError();
-      fn = nullptr;
-    }
-    return reinterpret_cast<PFN_cuCtxGetCurrent_v4000>(fn);
-  }();
-  if (get == nullptr) return true;
-  CUcontext ctx = nullptr;
-  return get(&ctx) == CUDA_SUCCESS && ctx != nullptr;
-}
-
-// Makes the backend's device current for the duration of an operator (a
-// thread may drive backends on several devices), then restores the device
-// the thread had chosen before. A thread that had chosen none keeps the
-// backend's: "restoring" device 0 there would create a context on device 0
-// (memory, a process on that GPU) that nobody asked for. `nothrow`: for
-// destructors, errors are ignored.
-class DeviceScope {
- public:
-  explicit DeviceScope(int device, bool nothrow = false) {
-    int cur = -1;
-    const cudaError_t e = cudaGetDevice(&cur);
-    if (e != cudaSuccess) {
-      if (!nothrow) throw_cuda(e, "cudaGetDevice");
-      cudaGetLastError();
-      return;
-    }
-    if (cur != device) {
-      const bool had_device = thread_has_context();
-      const cudaError_t s = cudaSetDevice(device);
-      if (s != cudaSuccess) {
-        if (!nothrow) throw_cuda(s, "cudaSetDevice");
-        cudaGetLastError();
-        return;
-      }
-      if (had_device) prev_ = cur;
-    }
-  }
-  ~DeviceScope() {
-    if (prev_ >= 0) cudaSetDevice(prev_);
-  }
-  DeviceScope(const DeviceScope&) = delete;
-  DeviceScope& operator=(const DeviceScope&) = delete;
-
- private:
-  int prev_ = -1;
-};
+// DeviceScope: src/cuda_device_scope.cuh (shared with the image kernels).
 
 // ------------------------------------------------------------------ allocations
 // Every live DeviceBuffer with a generation number, so that the weight cache
@@ -302,6 +246,23 @@ __global__ void activate_kernel(float* __restrict__ x, int64_t n) {
   for (int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x; i < n;
        i += static_cast<int64_t>(gridDim.x) * blockDim.x) {
     x[i] = apply<A>(x[i]);
+  }
+}
+
+__global__ void sampler_step_kernel(float* __restrict__ x, const float* __restrict__ eps, int64_t n, SamplerStep k,
+                                    const float* __restrict__ noise) {
+  for (int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x; i < n;
+       i += static_cast<int64_t>(gridDim.x) * blockDim.x) {
+    const float e = eps[i];
+    float x0 = __fdiv_rn(__fsub_rn(x[i], __fmul_rn(k.sb, e)), k.sa);
+    if (k.clip) x0 = fminf(1.0f, fmaxf(-1.0f, x0));
+    if (k.ddim) {
+      x[i] = __fadd_rn(__fmul_rn(k.sap, x0), __fmul_rn(k.s1ap, e));
+    } else {
+      float v = __fadd_rn(__fmul_rn(k.c0, x0), __fmul_rn(k.c1, x[i]));
+      if (noise != nullptr) v = __fadd_rn(v, __fmul_rn(k.sd, noise[i]));
+      x[i] = v;
+    }
   }
 }
 
@@ -894,6 +855,14 @@ class CudaBackendImpl final : public CudaBackend {
       activate_kernel<A><<<static_cast<unsigned>(blocks), kRowThreads, 0, stream_>>>(x, n);
     });
     PP_CHECK_LAUNCH("activate_kernel");
+  }
+
+  void sampler_step(float* x, const float* eps, int64_t n, const SamplerStep& k, const float* noise) override {
+    if (n <= 0) return;
+    DeviceScope ds(device_);
+    const int64_t blocks = std::min<int64_t>((n + kRowThreads - 1) / kRowThreads, 65535);
+    sampler_step_kernel<<<static_cast<unsigned>(blocks), kRowThreads, 0, stream_>>>(x, eps, n, k, noise);
+    PP_CHECK_LAUNCH("sampler_step_kernel");
   }
 
   void swiglu(const float* x, int64_t M, int64_t H, int64_t ldx, float* y, int64_t ldy) override {

@@ -24,6 +24,7 @@
 #include <cstdint>
 #include <string>
 
+#include "cuda_device_scope.cuh"
 #include "image_resize_pixel.hpp"
 #include "pp/engine/cuda_image.hpp"
 #include "pp/util/error.hpp"
@@ -32,33 +33,13 @@ namespace pp::engine {
 
 namespace {
 
-void check(cudaError_t e, const std::string& call) {
+// Messages are built only on failure: run() must not allocate.
+void check(cudaError_t e, const char* call) {
   if (e != cudaSuccess) {
-    throw Error("cuda: " + call + " failed: " + cudaGetErrorName(e) + " (" + cudaGetErrorString(e) + ")");
+    cudaGetLastError();
+    throw Error(std::string("cuda: ") + call + " failed: " + cudaGetErrorName(e) + " (" + cudaGetErrorString(e) + ")");
   }
 }
-
-// The backend's device current for the duration of a call (as the backend's
-// own operators do).
-class DeviceScope {
- public:
-  explicit DeviceScope(int device) {
-    int cur = -1;
-    check(cudaGetDevice(&cur), "cudaGetDevice");
-    if (cur != device) {
-      check(cudaSetDevice(device), "cudaSetDevice(" + std::to_string(device) + ")");
-      prev_ = cur;
-    }
-  }
-  ~DeviceScope() {
-    if (prev_ >= 0) cudaSetDevice(prev_);
-  }
-  DeviceScope(const DeviceScope&) = delete;
-  DeviceScope& operator=(const DeviceScope&) = delete;
-
- private:
-  int prev_ = -1;
-};
 
 constexpr int kRowThreads = 256;
 constexpr int kPixelThreads = 256;
@@ -153,8 +134,9 @@ void cuda_resize_normalize(CudaBackend& be, const ResizePlan& plan, const uint8_
 void cuda_upload_async(CudaBackend& be, void* dst_device, const void* src_host, size_t bytes) {
   if (bytes == 0) return;
   DeviceScope ds(be.device());
-  check(cudaMemcpyAsync(dst_device, src_host, bytes, cudaMemcpyHostToDevice, static_cast<cudaStream_t>(be.stream())),
-        "cudaMemcpyAsync(" + std::to_string(bytes) + " bytes, host to device)");
+  const cudaError_t e =
+      cudaMemcpyAsync(dst_device, src_host, bytes, cudaMemcpyHostToDevice, static_cast<cudaStream_t>(be.stream()));
+  if (e != cudaSuccess) check(e, ("cudaMemcpyAsync(" + std::to_string(bytes) + " bytes, host to device)").c_str());
 }
 
 CudaEvent::CudaEvent(CudaBackend& be) : be_(&be) {

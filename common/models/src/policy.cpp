@@ -217,7 +217,8 @@ struct Policy::Impl {
   Work mlp_a, mlp_b, off_a, off_b, logits, bin2_in, offs, latent;  // host side: logits, bin2_in, offs, latent
   Tensor offsum, actions_n, actions;
   std::vector<int64_t> codes;
-  Work mem, cbuf, mem2, kv, sample, dx, dh, dqkv, da, dy, dq, dm, eps;  // host side: sample, eps
+  Work mem, cbuf, mem2, kv, sample, dx, dh, dqkv, da, dy, dq, dm, eps;  // host side: sample
+  Work step_noise;  // DDPM: every step's noise, [train_steps, horizon * dim], host side
 
   // Backend memory for n floats; `host_side`: also readable on the host.
   Work work(int64_t n, bool host_side = false) {
@@ -438,7 +439,8 @@ struct Policy::Impl {
     dy = work(H * Dd);
     dq = work(H * Dd);
     dm = work(H * d.mlp_hidden);
-    eps = work(H * A, true);
+    eps = work(H * A);
+    step_noise = work(d.train_steps * H * A, true);
     be.reserve_attention(1, std::max(cfg.trunk.heads, d.heads), std::max({N, M, H}));  // trunk, cross- and self-attention
     if (d.causal_attn) {
       cross_allowed.assign(static_cast<size_t>(H * M), 0);
@@ -920,36 +922,47 @@ struct Policy::Impl {
     const int64_t steps = opt.steps > 0 ? opt.steps : d.inference_steps;
     const int64_t ratio = d.train_steps / steps;
     const int64_t n = H * A;
+    // The initial sample, then the noise of every DDPM step (t > 0), drawn
+    // in that order; one upload each. The sampler updates run on the
+    // backend after each denoiser pass, so the sample stays in backend
+    // memory until the end (no per-step round trip).
     float* s = sample.h();
     for (int64_t i = 0; i < n; ++i) s[i] = in.noise != nullptr ? in.noise[i] : normal();
+    const bool ddim = kind == SchedulerKind::kDdim;
+    int64_t noisy_steps = 0;
+    if (!ddim) {
+      for (int64_t k = 0; k < steps; ++k) {
+        if ((steps - 1 - k) * ratio == 0) continue;
+        float* z = step_noise.h() + k * n;
+        const float* given = in.noise != nullptr ? in.noise + (1 + k) * n : nullptr;
+        for (int64_t i = 0; i < n; ++i) z[i] = given != nullptr ? given[i] : normal();
+        noisy_steps = k + 1;
+      }
+      be.upload(step_noise.p, step_noise.h(), noisy_steps * n);
+    }
+    be.upload(sample.p, s, n);
     for (int64_t k = 0; k < steps; ++k) {
       const int64_t t = (steps - 1 - k) * ratio;
-      be.upload(sample.p, s, n);
       denoise_t = t;  // baked into the step's graph: its key
       region(key(kDenoise, static_cast<uint64_t>(t)), denoise_ops);
-      be.download(eps.h(), eps.p, n);
       const int64_t prev = t - ratio;
       const float a_t = ac[static_cast<size_t>(t)];
       const float a_prev = prev >= 0 ? ac[static_cast<size_t>(prev)] : 1.0f;
       const float b_t = 1.0f - a_t;
-      const float sb = std::sqrt(b_t), sa = std::sqrt(a_t), sap = std::sqrt(a_prev);
+      engine::SamplerStep st;
+      st.sb = std::sqrt(b_t);
+      st.sa = std::sqrt(a_t);
+      st.sap = std::sqrt(a_prev);
+      st.s1ap = std::sqrt(1.0f - a_prev);
       const float cur_alpha = a_t / a_prev, cur_beta = 1.0f - cur_alpha;
-      const float c0 = sap * cur_beta / b_t, c1 = std::sqrt(cur_alpha) * (1.0f - a_prev) / b_t;
-      const float sd = std::sqrt(std::max((1.0f - a_prev) / (1.0f - a_t) * cur_beta, 1e-20f));
-      const float* noise_k = in.noise != nullptr ? in.noise + (1 + k) * n : nullptr;
-      for (int64_t i = 0; i < n; ++i) {
-        const float e = eps.h()[i];
-        float x0 = (s[i] - sb * e) / sa;
-        if (d.clip_sample) x0 = std::min(1.0f, std::max(-1.0f, x0));
-        if (kind == SchedulerKind::kDdim) {
-          s[i] = sap * x0 + std::sqrt(1.0f - a_prev) * e;
-        } else {
-          float v = c0 * x0 + c1 * s[i];
-          if (t > 0) v += sd * (noise_k != nullptr ? noise_k[i] : normal());
-          s[i] = v;
-        }
-      }
+      st.c0 = st.sap * cur_beta / b_t;
+      st.c1 = std::sqrt(cur_alpha) * (1.0f - a_prev) / b_t;
+      st.sd = std::sqrt(std::max((1.0f - a_prev) / (1.0f - a_t) * cur_beta, 1e-20f));
+      st.ddim = ddim;
+      st.clip = d.clip_sample;
+      be.sampler_step(sample.p, eps.p, n, st, !ddim && t > 0 ? step_noise.p + k * n : nullptr);
     }
+    be.download(s, sample.p, n);
     unnormalize(s + d.action_start * A, cfg.action.chunk);
     PolicyOutput outp;
     outp.actions = actions.data();

@@ -94,6 +94,18 @@ class Graph {
   virtual ~Graph() = default;
 };
 
+/// The per-step coefficients of a diffusion sampler update (diffusers'
+/// schedulers with epsilon prediction), computed on the host in float32.
+struct SamplerStep {
+  float sb = 0, sa = 1;   ///< sqrt(1 - alphabar_t), sqrt(alphabar_t)
+  float sap = 1;          ///< sqrt(alphabar_prev)
+  float s1ap = 0;         ///< sqrt(1 - alphabar_prev) (DDIM)
+  float c0 = 0, c1 = 0;   ///< DDPM posterior mean: c0 * x0 + c1 * x
+  float sd = 0;           ///< DDPM posterior standard deviation
+  bool ddim = true;       ///< DDIM with eta 0; else DDPM
+  bool clip = false;      ///< clip x0 to [-1, 1]
+};
+
 class Backend {
  public:
   virtual ~Backend() = default;
@@ -216,6 +228,11 @@ class Backend {
   /// x'[b] = x[b] cos[b] + x[a] sin[b]. Dimensions >= rot_dims are unchanged.
   virtual void rope(float* x, int64_t ldx, int64_t B, int64_t T, int64_t first, int64_t heads, int64_t head_dim,
                     const float* cos, const float* sin, int64_t rot_dims, RopePairing pairing) = 0;
+
+  /// One sampler update of n values in place: x0 = (x - sb * eps) / sa,
+  /// clipped to [-1, 1] with `clip`; DDIM: x = sap * x0 + s1ap * eps; DDPM:
+  /// x = c0 * x0 + c1 * x, plus sd * noise[i] when `noise` is not null.
+  virtual void sampler_step(float* x, const float* eps, int64_t n, const SamplerStep& k, const float* noise) = 0;
 
   /// Non-overlapping patch convolution (Conv2d with kernel = stride = p):
   /// pixels [B, C, H, W] -> out [B * (H/p) * (W/p), D] (row-major patches),
