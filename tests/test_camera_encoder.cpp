@@ -620,8 +620,11 @@ status_period_s: 0.3
         return;
       }
       const uint32_t views = cell == "left" ? 2 : 1;
-      if (s.num_views != views || s.view_ids._length != views || s.capture_ns._length != views ||
-          std::string(s.view_ids._buffer[0]) != (cell == "left" ? "left_wrist" : "right_front") ||
+      const std::vector<std::string> ids = cell == "left" ? std::vector<std::string>{"left_wrist", "left_front"}
+                                                           : std::vector<std::string>{"right_front"};
+      bool ids_ok = s.view_ids._length == views;
+      for (uint32_t v = 0; ids_ok && v < views; ++v) ids_ok = std::string(s.view_ids._buffer[v]) == ids[v];
+      if (s.num_views != views || !ids_ok || s.capture_ns._length != views ||
           s.dtype != pp_msg_TENSOR_DTYPE_F32 || s.payload._length != expected[cell].size() * 4 ||
           std::string(s.header.source_id) != "enc_test") {
         bad = "cell " + cell + ": wrong views, ids or shape";

@@ -147,6 +147,7 @@ TEST(CudaBackend, DeviceMemoryStreamAndErrors) {
   std::copy(h.begin(), h.end(), pin.data());
   DeviceBuffer d(pin.size());
   p.gpu->upload(d.data(), pin.data(), pin.size());
+  p.gpu->synchronize();  // a page-locked source is read by DMA after upload() returns
   std::fill(pin.data(), pin.data() + pin.size(), 0.0f);
   p.gpu->download(pin.data(), d.data(), d.size());
   EXPECT_TRUE(std::equal(h.begin(), h.end(), pin.data()));

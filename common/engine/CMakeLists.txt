@@ -16,6 +16,11 @@ find_library(PP_OPENBLAS_LIB openblas PATHS /usr/lib/x86_64-linux-gnu/openblas-o
 add_library(pp_engine STATIC src/tensor.cpp src/safetensors.cpp src/json_config.cpp src/interpolate.cpp
   src/cpu_backend.cpp src/backend_select.cpp src/image_resize.cpp src/graph_cache.cpp)
 add_library(pp::engine ALIAS pp_engine)
+# The host reference of the image kernels must not fuse multiply-adds (GCC
+# contracts by default in C++, also in ISO mode, when -march=native offers
+# FMA): the kernels round every product and sum, and the GPU tests compare
+# the two bit for bit.
+set_source_files_properties(src/image_resize.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 target_include_directories(pp_engine PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_include_directories(pp_engine PRIVATE ${PP_OPENBLAS_INCLUDE})
 target_link_libraries(pp_engine PUBLIC pp::util OpenMP::OpenMP_CXX ${PP_OPENBLAS_LIB}

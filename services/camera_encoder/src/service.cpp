@@ -190,13 +190,16 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, con
     auto* cuda = dynamic_cast<engine::CudaBackend*>(e->backend.get());
     if (cuda == nullptr) throw ConfigError("encoder.preprocess_on_device: needs the cuda backend");
     e->device_preprocess = std::make_unique<vision::DevicePreprocessor>(pc, *cuda);
-    std::set<std::pair<int64_t, int64_t>> sizes;
+    // With as many images as views of that size, so the staging buffers
+    // have their final size too.
+    std::map<std::pair<int64_t, int64_t>, int64_t> sizes;
     for (const auto& cell : cfg.cells())
-      for (const auto& cam : cell.cameras()) sizes.emplace(cam.height(), cam.width());
-    for (const auto& [h, w] : sizes) {
-      const std::vector<uint8_t> blank(static_cast<size_t>(h * w * 3), 0);
-      const uint8_t* img = blank.data();
-      e->device_preprocess->run(&img, 1, h, w, vision::ChannelOrder::kRGB, e->model->input_buffer());
+      for (const auto& cam : cell.cameras()) ++sizes[{cam.height(), cam.width()}];
+    for (const auto& [hw, n] : sizes) {
+      const std::vector<uint8_t> blank(static_cast<size_t>(hw.first * hw.second * 3), 0);
+      const std::vector<const uint8_t*> images(static_cast<size_t>(n), blank.data());
+      e->device_preprocess->run(images.data(), n, hw.first, hw.second, vision::ChannelOrder::kRGB,
+                                e->model->input_buffer());
       e->backend->synchronize();
     }
   } else if (e->backend->host_memory()) {
@@ -210,14 +213,18 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, con
   e->load_ns = mono_ns() - t_load;
   if (keep_going && !keep_going()) throw Error("cancelled");
   if (on_warming) on_warming();
-  // Warm-up: the full batch (page faults, scratch; on a device backend a
-  // second pass records its graph, so the first frame replays it).
+  // Warm-up: the full batch (page faults, scratch). On a device backend
+  // every batch size a subset of ready cells can give, twice: the second
+  // pass records its graph, so no frame waits for a recording.
   const int64_t t_warm = mono_ns();
-  for (int pass = 0; pass < (e->backend->host_memory() ? 1 : 2); ++pass) {
-    if (e->device_preprocess) {
-      e->model->forward_input(static_cast<int64_t>(V), e->image_h, e->image_w);
-    } else {
-      e->model->forward(e->pixels, static_cast<int64_t>(V), e->image_h, e->image_w);
+  const int64_t b0 = e->backend->host_memory() ? static_cast<int64_t>(V) : 1;
+  for (int64_t b = b0; b <= static_cast<int64_t>(V); ++b) {
+    for (int pass = 0; pass < (e->backend->host_memory() ? 1 : 2); ++pass) {
+      if (e->device_preprocess) {
+        e->model->forward_input(b, e->image_h, e->image_w);
+      } else {
+        e->model->forward(e->pixels, b, e->image_h, e->image_w);
+      }
     }
   }
   e->warm_ns = mono_ns() - t_warm;
