@@ -25,6 +25,7 @@
 #include "pp/engine/safetensors.hpp"
 #include "pp/models/policy.hpp"
 #include "pp/models/vit.hpp"
+#include "policy_fixtures.hpp"
 #include "support_core.hpp"
 
 namespace {
@@ -364,27 +365,15 @@ TEST(Graphs, EncoderForwardIsOneReplayOnceRecorded) {
 
 // ------------------------------------------------------------------ policy
 
-std::string policy_data(const std::string& name) { return pp::test::source_dir() + "/tests/data/policy/" + name; }
 
 const char* const kPolicyFixtures[] = {"vqbet_block_causal", "vqbet_full_image_goal", "vqbet_token_causal_vector_goal",
                                        "vqbet_global_p1",    "diffusion_ddim",        "diffusion_ddpm",
                                        "vqbet_avg_pool",     "vqbet_conv_compress",   "vqbet_conv_image_goal",
                                        "diffusion_avg_pool"};
 
-struct PolicyIo {
-  Tensor features, goal, proprio, noise;
-  int64_t frames = 0;
-};
-PolicyIo read_policy_io(const std::string& dir) {
-  SafeTensorsFile f(dir + "/io.safetensors");
-  PolicyIo io;
-  io.features = f.read("features");
-  io.frames = io.features.dim(0);
-  if (f.has("goal")) io.goal = f.read("goal");
-  if (f.has("proprio")) io.proprio = f.read("proprio");
-  if (f.has("noise")) io.noise = f.read("noise");
-  return io;
-}
+using pp::test::policy_data;
+using pp::test::PolicyIo;
+using pp::test::read_policy_io;
 
 std::vector<float> varied(const Tensor& t, int i) {
   std::vector<float> v(static_cast<size_t>(t.size()));

@@ -15,6 +15,7 @@
 #include "pp/engine/cuda_backend.hpp"
 #include "pp/engine/safetensors.hpp"
 #include "pp/models/policy.hpp"
+#include "policy_fixtures.hpp"
 #include "support_core.hpp"
 
 namespace fs = std::filesystem;
@@ -27,30 +28,9 @@ using pp::models::SampleOptions;
 
 namespace {
 
-std::string policy_data(const std::string& name) { return pp::test::source_dir() + "/tests/data/policy/" + name; }
-
-struct Io {
-  Tensor features, goal, proprio, noise, expected_actions, expected_logits;
-  std::vector<int64_t> codes, expected_codes;
-  int64_t frames = 0;
-};
-
-Io read_io(const std::string& dir) {
-  SafeTensorsFile f(dir + "/io.safetensors");
-  Io io;
-  io.features = f.read("features");
-  io.frames = io.features.dim(0);
-  if (f.has("goal")) io.goal = f.read("goal");
-  if (f.has("proprio")) io.proprio = f.read("proprio");
-  if (f.has("noise")) io.noise = f.read("noise");
-  if (f.has("codes")) io.codes = f.read_int("codes");
-  io.expected_actions = f.read("expected_actions");
-  if (f.has("expected_code_logits")) {
-    io.expected_logits = f.read("expected_code_logits");
-    io.expected_codes = f.read_int("expected_codes");
-  }
-  return io;
-}
+using pp::test::policy_data;
+using pp::test::read_policy_io;
+using Io = pp::test::PolicyIo;
 
 PolicyInput input_of(const Io& io) {
   PolicyInput in;
@@ -75,7 +55,7 @@ float max_abs_diff(const float* a, const float* b, int64_t n) {
 void expect_parity_on(const char* name, pp::engine::Backend& be, float tol, bool inject_codes = false) {
   const std::string dir = policy_data(name);
   Policy policy(dir, be);
-  const Io io = read_io(dir);
+  const Io io = read_policy_io(dir);
   SampleOptions opt;
   opt.argmax = true;
   PolicyInput in = input_of(io);
@@ -94,7 +74,7 @@ void expect_parity(const char* name) {
   for (int threads : {1, 2}) {
     auto be = pp::engine::make_cpu_backend(threads);
     Policy policy(dir, *be);
-    const Io io = read_io(dir);
+    const Io io = read_policy_io(dir);
     SampleOptions opt;
     opt.argmax = true;
     const auto out = policy.run(input_of(io), opt);
@@ -246,7 +226,7 @@ TEST(PolicyInputs, BadInputsAreRefusedWithReasons) {
   auto be = pp::engine::make_cpu_backend(1);
   {
     Policy p(policy_data("vqbet_full_image_goal"), *be);
-    Io io = read_io(policy_data("vqbet_full_image_goal"));
+    Io io = read_policy_io(policy_data("vqbet_full_image_goal"));
     PolicyInput in = input_of(io);
     in.goal = nullptr;
     EXPECT_NE(pp::test::error_of([&] { p.run(in); }).find("no goal given"), std::string::npos);
@@ -263,14 +243,14 @@ TEST(PolicyInputs, BadInputsAreRefusedWithReasons) {
   }
   {
     Policy p(policy_data("vqbet_block_causal"), *be);
-    Io io = read_io(policy_data("vqbet_block_causal"));
+    Io io = read_policy_io(policy_data("vqbet_block_causal"));
     PolicyInput in = input_of(io);
     in.proprio = nullptr;
     EXPECT_NE(pp::test::error_of([&] { p.run(in); }).find("needs proprio"), std::string::npos);
   }
   {
     Policy p(policy_data("diffusion_ddim"), *be);
-    Io io = read_io(policy_data("diffusion_ddim"));
+    Io io = read_policy_io(policy_data("diffusion_ddim"));
     SampleOptions opt;
     opt.steps = 1000;
     EXPECT_NE(pp::test::error_of([&] { p.run(input_of(io), opt); }).find("diffusion steps: expected 1..100"),
@@ -281,7 +261,7 @@ TEST(PolicyInputs, BadInputsAreRefusedWithReasons) {
 TEST(PolicySampling, SeededSamplingIsReproducibleAndFollowsTemperature) {
   auto be = pp::engine::make_cpu_backend(1);
   Policy p(policy_data("vqbet_block_causal"), *be, 7);
-  Io io = read_io(policy_data("vqbet_block_causal"));
+  Io io = read_policy_io(policy_data("vqbet_block_causal"));
   PolicyInput in = input_of(io);
   std::vector<std::vector<int64_t>> first;
   for (int i = 0; i < 20; ++i) {
@@ -307,7 +287,7 @@ TEST(PolicySampling, SeededSamplingIsReproducibleAndFollowsTemperature) {
   }
   // Diffusion with generated noise: reproducible per seed, different across seeds.
   Policy d(policy_data("diffusion_ddim"), *be, 3);
-  Io dio = read_io(policy_data("diffusion_ddim"));
+  Io dio = read_policy_io(policy_data("diffusion_ddim"));
   PolicyInput din = input_of(dio);
   din.noise = nullptr;
   auto a = d.run(din);
@@ -325,7 +305,7 @@ TEST(PolicyAllocation, RunAllocatesNothingAfterWarmUp) {
     for (int threads : {1, 2}) {
       auto be = pp::engine::make_cpu_backend(threads);
       Policy p(policy_data(name), *be);
-      Io io = read_io(policy_data(name));
+      Io io = read_policy_io(policy_data(name));
       PolicyInput in = input_of(io);
       in.noise = nullptr;  // generated noise, sampled codes: the service's path
       in.codes = nullptr;
@@ -371,7 +351,7 @@ TEST(PolicyRunCli, WritesActionsLogitsAndCodes) {
             0)
       << log;
   SafeTensorsFile f(out);
-  Io io = read_io(dir);
+  Io io = read_policy_io(dir);
   Tensor a = f.read("actions", io.expected_actions.shape());
   EXPECT_LT(max_abs_diff(a.data(), io.expected_actions.data(), a.size()), 1e-4f);
   EXPECT_EQ(f.info("codes").dtype, pp::engine::DType::kI64);
