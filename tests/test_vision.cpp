@@ -3,10 +3,19 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <random>
+#include <string>
+#include <vector>
 
+#include "alloc_counter.hpp"
+#include "pp/engine/cuda_backend.hpp"
+#include "pp/engine/cuda_image.hpp"
+#include "pp/engine/interpolate.hpp"
+#include "pp/vision/device_preprocess.hpp"
 #include "pp/vision/preprocess.hpp"
 #include "support_core.hpp"
 
@@ -103,17 +112,6 @@ TEST(Preprocess, HfConfigParsingAndErrors) {
 // code the CUDA kernels run (engine::resize_normalize_host, the same
 // per-pixel source) against Preprocessor::run; then DevicePreprocessor on a
 // GPU against both (CudaPreprocess.*, skipped without one).
-
-#include <algorithm>
-#include <random>
-#include <string>
-#include <vector>
-
-#include "alloc_counter.hpp"
-#include "pp/engine/cuda_backend.hpp"
-#include "pp/engine/cuda_image.hpp"
-#include "pp/engine/interpolate.hpp"
-#include "pp/vision/device_preprocess.hpp"
 
 namespace {
 

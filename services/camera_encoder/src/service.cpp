@@ -555,19 +555,22 @@ void EncoderService::stop() noexcept { impl_->stop = true; }
 std::string EncoderService::Impl::check_frames(const CellState& cell, const LoadedEncoder& e) const {
   for (size_t v = 0; v < cell.views; ++v) {
     const Frame& f = cell.frames[v];
-    const std::string who = "camera " + cell.capture->view_id(v) + (cells.size() > 1 ? " (cell " + cell.cell_id + ")" : "");
+    // The message is built only on failure: this runs for every view of every frame.
+    const auto who = [&] {
+      return "camera " + cell.capture->view_id(v) + (cells.size() > 1 ? " (cell " + cell.cell_id + ")" : "");
+    };
     if (f.width <= 0 || f.height <= 0 || f.pixels.size() != static_cast<size_t>(f.width * f.height * 3)) {
-      return who + ": frame of " + std::to_string(f.pixels.size()) + " bytes for " + std::to_string(f.width) + "x" +
+      return who() + ": frame of " + std::to_string(f.pixels.size()) + " bytes for " + std::to_string(f.width) + "x" +
              std::to_string(f.height) + "x3";
     }
     if (e.preprocess->config().output_size(f.height, f.width) != std::make_pair(e.image_h, e.image_w)) {
-      return who + ": " + std::to_string(f.width) + "x" + std::to_string(f.height) +
+      return who() + ": " + std::to_string(f.width) + "x" + std::to_string(f.height) +
              " frame preprocesses to another size than the configured " + std::to_string(e.image_w) + "x" +
              std::to_string(e.image_h) + " input";
     }
     const auto rs = e.preprocess->config().resized_size(f.height, f.width);
     if (rs.first < e.image_h || rs.second < e.image_w) {
-      return who + ": " + std::to_string(f.width) + "x" + std::to_string(f.height) + " frame resizes to " +
+      return who() + ": " + std::to_string(f.width) + "x" + std::to_string(f.height) + " frame resizes to " +
              std::to_string(rs.second) + "x" + std::to_string(rs.first) + ", smaller than the " +
              std::to_string(e.image_w) + "x" + std::to_string(e.image_h) + " crop";
     }
