@@ -99,6 +99,10 @@ Qos::Qos(const QosSpec& spec) : qos_(dds_create_qos()) {
   if (spec.liveliness == Liveliness::kManualByParticipant) kind = DDS_LIVELINESS_MANUAL_BY_PARTICIPANT;
   if (spec.liveliness == Liveliness::kManualByTopic) kind = DDS_LIVELINESS_MANUAL_BY_TOPIC;
   dds_qset_liveliness(qos_, kind, dur(spec.lease_ns));
+  if (spec.max_samples > 0 || spec.max_instances > 0 || spec.max_samples_per_instance > 0) {
+    auto lim = [](int32_t n) { return n > 0 ? n : DDS_LENGTH_UNLIMITED; };
+    dds_qset_resource_limits(qos_, lim(spec.max_samples), lim(spec.max_instances), lim(spec.max_samples_per_instance));
+  }
 }
 
 Qos::~Qos() { dds_delete_qos(qos_); }
@@ -114,6 +118,11 @@ std::string describe(const QosSpec& spec) {
   }
   if (spec.deadline_ns > 0) os << "/deadline " << spec.deadline_ns / 1'000'000 << " ms";
   if (spec.lease_ns > 0) os << "/lease " << spec.lease_ns / 1'000'000 << " ms";
+  if (spec.max_samples > 0 || spec.max_instances > 0 || spec.max_samples_per_instance > 0) {
+    auto n = [](int32_t v) { return v > 0 ? std::to_string(v) : std::string("unlimited"); };
+    os << "/limits " << n(spec.max_samples) << " samples, " << n(spec.max_instances) << " instances, "
+       << n(spec.max_samples_per_instance) << " per instance";
+  }
   return os.str();
 }
 
@@ -225,6 +234,12 @@ dds_entity_t Participant::topic(const dds_topic_descriptor_t* descriptor, const 
                          "creating topic '" + name + "' of type " + descriptor->m_typename);
   topics_.emplace(name, std::make_pair(descriptor, t));
   return t;
+}
+
+dds_entity_t Participant::private_topic(const dds_topic_descriptor_t* descriptor, const std::string& name) {
+  (void)topic(descriptor, name);  // the same name-type check as every other endpoint
+  return check(dds_create_topic(participant_, descriptor, name.c_str(), nullptr, nullptr),
+               "creating a private topic entity '" + name + "' of type " + descriptor->m_typename);
 }
 
 }  // namespace pp::dds

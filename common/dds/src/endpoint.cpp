@@ -81,10 +81,28 @@ bool UntypedWriter::wait_for_readers(uint32_t count, int64_t timeout_ns) const {
 
 void UntypedWriter::assert_liveliness() noexcept { dds_assert_liveliness(entity_.handle()); }
 
+bool UntypedReader::filter_trampoline(const void* sample, void* self) {
+  auto* r = static_cast<UntypedReader*>(self);
+  if (r->filter_(sample)) return true;
+  r->counters_.filtered.fetch_add(1, std::memory_order_relaxed);
+  return false;
+}
+
 UntypedReader::UntypedReader(Participant& participant, const dds_topic_descriptor_t* descriptor,
-                             const std::string& topic, const QosSpec& qos, int batch)
-    : topic_(topic), qos_(qos), descriptor_(descriptor) {
-  dds_entity_t t = participant.topic(descriptor, topic);
+                             const std::string& topic, const QosSpec& qos, int batch, SampleFilter filter)
+    : topic_(topic), qos_(qos), filter_(std::move(filter)), descriptor_(descriptor) {
+  dds_entity_t t = 0;
+  if (filter_) {
+    private_topic_ = Entity(participant.private_topic(descriptor, topic));
+    t = private_topic_.handle();
+    dds_topic_filter f{};
+    f.mode = DDS_TOPIC_FILTER_SAMPLE_ARG;
+    f.f.sample_arg = &UntypedReader::filter_trampoline;
+    f.arg = this;
+    check(dds_set_topic_filter_extended(t, &f), "setting the content filter of topic '" + topic + "'");
+  } else {
+    t = participant.topic(descriptor, topic);
+  }
   Qos q(qos);
   entity_ = Entity(check(dds_create_reader(participant.subscriber(), t, q.get(), nullptr),
                          "creating reader on " + where(topic, qos)));
@@ -101,15 +119,33 @@ UntypedReader::~UntypedReader() {
 ReaderEvents UntypedReader::events() const {
   ReaderEvents ev;
   dds_requested_deadline_missed_status_t dl{};
-  if (dds_get_requested_deadline_missed_status(entity_.handle(), &dl) == 0) ev.deadline_missed_total = dl.total_count;
+  if (dds_get_requested_deadline_missed_status(entity_.handle(), &dl) == 0) {
+    ev.deadline_missed_total = dl.total_count;
+    ev.deadline_last_instance = dl.last_instance_handle;
+  }
   dds_liveliness_changed_status_t lv{};
   if (dds_get_liveliness_changed_status(entity_.handle(), &lv) == 0) {
     ev.alive_writers = lv.alive_count;
     ev.not_alive_writers = lv.not_alive_count;
+    ev.alive_change = lv.alive_count_change;
+    ev.not_alive_change = lv.not_alive_count_change;
+    ev.liveliness_last_writer = lv.last_publication_handle;
   }
+  dds_sample_lost_status_t lost{};
+  if (dds_get_sample_lost_status(entity_.handle(), &lost) == 0) ev.samples_lost_total = lost.total_count;
+  dds_sample_rejected_status_t rej{};
+  if (dds_get_sample_rejected_status(entity_.handle(), &rej) == 0) ev.samples_rejected_total = rej.total_count;
   dds_subscription_matched_status_t m{};
   if (dds_get_subscription_matched_status(entity_.handle(), &m) == 0) ev.matched_writers = m.current_count;
   return ev;
+}
+
+std::pair<uint64_t, uint64_t> UntypedReader::samples_lost_rejected() const {
+  dds_sample_lost_status_t lost{};
+  dds_sample_rejected_status_t rej{};
+  const bool ok1 = dds_get_sample_lost_status(entity_.handle(), &lost) == 0;
+  const bool ok2 = dds_get_sample_rejected_status(entity_.handle(), &rej) == 0;
+  return {ok1 ? lost.total_count : 0, ok2 ? rej.total_count : 0};
 }
 
 int UntypedReader::take() noexcept {

@@ -23,7 +23,9 @@
 #include <atomic>
 #include <cstddef>
 #include <cstdint>
+#include <functional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "pp/dds/error.hpp"
@@ -58,6 +60,7 @@ struct EndpointCounters {
   std::atomic<uint64_t> invalid{0};     ///< refused or dropped: failed the type's check()
   std::atomic<uint64_t> errors{0};      ///< DDS returned an error
   std::atomic<uint64_t> timeouts{0};    ///< reliable write blocked past max_blocking
+  std::atomic<uint64_t> filtered{0};    ///< reader: refused by its content filter (never stored)
 };
 
 struct EndpointOptions {
@@ -128,17 +131,31 @@ class Writer : public UntypedWriter {
 /// Events a reader reports through its status condition.
 struct ReaderEvents {
   uint64_t deadline_missed_total = 0;   ///< requested-deadline-missed, cumulative
+  dds_instance_handle_t deadline_last_instance = 0;  ///< the instance that missed it last
   uint32_t alive_writers = 0;           ///< liveliness: writers currently alive
   uint32_t not_alive_writers = 0;       ///< liveliness: writers whose lease expired
+  int32_t alive_change = 0;             ///< liveliness: change of alive_writers since the last events()
+  int32_t not_alive_change = 0;         ///< liveliness: change of not_alive_writers since the last events()
+  dds_instance_handle_t liveliness_last_writer = 0;  ///< publication handle of the last writer that changed
   uint32_t matched_writers = 0;
+  uint64_t samples_lost_total = 0;      ///< SAMPLE_LOST: never reached this reader (gaps), cumulative
+  uint64_t samples_rejected_total = 0;  ///< SAMPLE_REJECTED: over the resource limits, cumulative
 };
+
+/// A content filter of a reader: called by Cyclone on its receive threads
+/// with each deserialised sample before it is stored; false drops the sample
+/// before it creates an instance or takes space in the history (so deadline
+/// and liveliness of filtered keys never reach the reader). Must be
+/// thread-safe and not block.
+using SampleFilter = std::function<bool(const void* sample)>;
 
 /// Reader without a type; Reader<T> adds type safety and the checks.
 class UntypedReader {
  public:
   /// `batch`: samples taken per call of take(); allocated here, once.
+  /// `filter`: see SampleFilter (the reader gets its own topic entity).
   UntypedReader(Participant& participant, const dds_topic_descriptor_t* descriptor,
-                const std::string& topic, const QosSpec& qos, int batch = 8);
+                const std::string& topic, const QosSpec& qos, int batch = 8, SampleFilter filter = {});
   ~UntypedReader();
   UntypedReader(const UntypedReader&) = delete;
   UntypedReader& operator=(const UntypedReader&) = delete;
@@ -146,8 +163,12 @@ class UntypedReader {
   const std::string& topic() const noexcept { return topic_; }
   const QosSpec& qos() const noexcept { return qos_; }
   /// Current deadline, liveliness and match counts (reads, does not reset, the
-  /// cumulative values; resets Cyclone's "changed" flags).
+  /// cumulative values; resets Cyclone's "changed" flags and counts, so one
+  /// owner should call it: the status handler).
   ReaderEvents events() const;
+  /// SAMPLE_LOST and SAMPLE_REJECTED totals only (leaves the liveliness and
+  /// deadline changes to events()).
+  std::pair<uint64_t, uint64_t> samples_lost_rejected() const;
   const EndpointCounters& counters() const noexcept { return counters_; }
 
   /// Takes up to batch samples into the reader's own, reused sample buffers
@@ -163,8 +184,11 @@ class UntypedReader {
   EndpointCounters counters_;
 
  private:
+  static bool filter_trampoline(const void* sample, void* self);
   std::string topic_;
   QosSpec qos_;
+  SampleFilter filter_;
+  Entity private_topic_;  // filtered readers only; deleted after the reader
   Entity entity_;
   const dds_topic_descriptor_t* descriptor_;
   std::vector<void*> samples_;
@@ -180,6 +204,14 @@ class Reader : public UntypedReader {
       : UntypedReader(participant, TopicTraits<T>::descriptor(),
                       options.topic.empty() ? TopicTraits<T>::kTopic : options.topic, qos, options.take_batch),
         options_(std::move(options)) {}
+  /// With a content filter on the samples (see SampleFilter): `accept(s)`
+  /// false drops `s` inside DDS, counted in counters().filtered.
+  template <class F>
+  Reader(Participant& participant, const QosSpec& qos, EndpointOptions options, F accept)
+      : UntypedReader(participant, TopicTraits<T>::descriptor(),
+                      options.topic.empty() ? TopicTraits<T>::kTopic : options.topic, qos, options.take_batch,
+                      [accept](const void* s) { return accept(*static_cast<const T*>(s)); }),
+        options_(std::move(options)) {}
 
   /// Takes every available sample and calls fn(const T&, const
   /// dds_sample_info_t&) for each one that is valid data, within the size
@@ -188,12 +220,21 @@ class Reader : public UntypedReader {
   /// Cyclone allocates only when a sequence outgrows its buffer.
   template <class F>
   size_t take_each(F&& fn) noexcept {
+    return take_each(std::forward<F>(fn), [](const dds_sample_info_t&) {});
+  }
+  /// The same, and `on_state(info)` for each sample without data (an
+  /// instance that was disposed or lost its last writer).
+  template <class F, class G>
+  size_t take_each(F&& fn, G&& on_state) noexcept {
     size_t delivered = 0;
     for (;;) {
       const int n = take();
       if (n <= 0) break;
       for (int i = 0; i < n; ++i) {
-        if (!info(i).valid_data) continue;
+        if (!info(i).valid_data) {
+          on_state(info(i));
+          continue;
+        }
         const T& s = *static_cast<const T*>(sample(i));
         if (TopicTraits<T>::size_bytes(s) > options_.max_sample_bytes) {
           counters_.too_large.fetch_add(1, std::memory_order_relaxed);

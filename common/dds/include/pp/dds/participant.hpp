@@ -51,6 +51,11 @@ class Participant {
   /// by all endpoints of this participant. Throws DdsError (e.g. the name is
   /// already used with another type).
   dds_entity_t topic(const dds_topic_descriptor_t* descriptor, const std::string& name);
+  /// A new topic entity `name` of this participant that no other endpoint
+  /// shares (the caller owns and deletes it): Cyclone's content filters are
+  /// set on a topic entity, so a filtered reader needs its own. Same checks
+  /// and errors as topic().
+  dds_entity_t private_topic(const dds_topic_descriptor_t* descriptor, const std::string& name);
 
  private:
   ParticipantOptions options_;

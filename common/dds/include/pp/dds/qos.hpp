@@ -36,6 +36,13 @@ struct QosSpec {
   Liveliness liveliness = Liveliness::kAutomatic;
   int64_t lease_ns = 0;             ///< liveliness lease
   int64_t max_blocking_ns = 100'000'000;  ///< reliable write may block this long when the history is full
+  /// RESOURCE_LIMITS (0 = unlimited): samples in all, instances (keys), and
+  /// samples per instance a reader keeps. What a reader must not grow beyond,
+  /// whatever remote writers send; samples over a limit are rejected (and
+  /// counted by DDS as SAMPLE_REJECTED), never stored.
+  int32_t max_samples = 0;
+  int32_t max_instances = 0;
+  int32_t max_samples_per_instance = 0;
 };
 
 /// The profile called `name`. Throws pp::ConfigError listing the known
