@@ -71,6 +71,7 @@ std::string compare(const fm::RobotState& r, const pp_msg_RobotState& e) {
   if (r.O_T_EE()[12] != e.O_T_EE[12] || r.gripper_width_m() != e.gripper_width_m) return "O_T_EE/gripper";
   if (static_cast<int>(r.control_mode()) != static_cast<int>(e.control_mode) || r.active_chunk_seq() != e.active_chunk_seq)
     return "control_mode/active_chunk_seq";
+  if (r.control_cycle() != e.control_cycle) return "control_cycle";
   return "";
 }
 std::string compare(const fm::ActionChunk& r, const pp_msg_ActionChunk& e) {

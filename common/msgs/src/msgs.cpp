@@ -96,6 +96,21 @@ void set_header(pp_msg_MessageHeader& h, std::string_view source_id, uint64_t se
   h.publish_ns = wall_ns();
 }
 
+pp_msg_ActionChunk make_chunk(const ChunkFields& f, float* payload, size_t n) noexcept {
+  pp_msg_ActionChunk c{};
+  set_header(c.header, f.source_id, f.seq, f.t0_ns);
+  set_string(c.cell_id, f.cell_id);
+  set_string(c.policy_id, f.policy_id);
+  c.epoch = f.epoch;
+  c.source_capture_ns = c.t0_ns = f.t0_ns;
+  c.dt_ns = f.dt_ns;
+  c.horizon = f.horizon;
+  c.action_dim = f.action_dim;
+  c.action_space = f.space;
+  borrow(c.payload, payload, n);
+  return c;
+}
+
 // ------------------------------------------------------------- CameraFrame
 size_t size_bytes(const pp_msg_CameraFrame& s) noexcept { return sizeof(s) + seq_bytes(s.data); }
 const char* check(const pp_msg_CameraFrame& s, bool /*values: none to check*/) noexcept {

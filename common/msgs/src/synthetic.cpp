@@ -150,6 +150,7 @@ const pp_msg_RobotState& Synthetic::robot_state(uint64_t seq) {
   s.control_mode = pp_msg_CONTROL_MODE_TRAJECTORY;
   s.error_flags = 0;
   s.active_chunk_seq = seq / 10;
+  s.control_cycle = seq * 10;
   return s;
 }
 
@@ -325,7 +326,7 @@ std::string diff(const pp_msg_Goal& a, const pp_msg_Goal& b) {
 }
 std::string diff(const pp_msg_RobotState& a, const pp_msg_RobotState& b) {
   PP_HEADER PP_CMP_STR(cell_id) PP_CMP_ARR(q_rad) PP_CMP_ARR(dq_rad_s) PP_CMP_ARR(q_cmd_rad) PP_CMP_ARR(tau_J_Nm)
-  PP_CMP_ARR(O_T_EE) PP_CMP(gripper_width_m) PP_CMP(control_mode) PP_CMP(error_flags) PP_CMP(active_chunk_seq)
+  PP_CMP_ARR(O_T_EE) PP_CMP(gripper_width_m) PP_CMP(control_mode) PP_CMP(error_flags) PP_CMP(active_chunk_seq) PP_CMP(control_cycle)
   return {};
 }
 std::string diff(const pp_msg_ActionChunk& a, const pp_msg_ActionChunk& b) {

@@ -40,4 +40,18 @@ void borrow(Seq& seq, E* data, size_t n) noexcept {
 /// set to now (wall clock).
 void set_header(pp_msg_MessageHeader& h, std::string_view source_id, uint64_t seq, int64_t stamp_ns) noexcept;
 
+/// What a chunk's producer sets; the payload is borrowed (see borrow()).
+struct ChunkFields {
+  std::string_view source_id, cell_id, policy_id;
+  uint64_t seq = 0;
+  uint32_t epoch = 1;
+  int64_t t0_ns = 0;  ///< also the header stamp and source_capture_ns
+  int64_t dt_ns = 0;
+  uint32_t horizon = 0, action_dim = 0;
+  pp_msg_ActionSpace space = pp_msg_ACTION_SPACE_JOINT_POSITION;
+};
+/// An ActionChunk from `f` whose payload is `n` values at `payload` (not
+/// copied). For tools and tests that play a producer.
+pp_msg_ActionChunk make_chunk(const ChunkFields& f, float* payload, size_t n) noexcept;
+
 }  // namespace pp::msgs
