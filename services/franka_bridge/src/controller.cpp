@@ -220,15 +220,17 @@ Controller::Target Controller::target_at(int64_t t, bool advance) noexcept {
 }
 
 // One jerk-limited step of the commanded trajectory towards `target` (null:
-// brake to a standstill). Velocity, acceleration and jerk stay within
-// limit_scale of the limits by construction; positions stay inside the
-// joint limits (braking distance); the TCP speed stays below
-// ee_speed_scale x ee_v_max.
+// brake to a standstill). By construction: joint velocity, acceleration and
+// jerk within limit_scale of the limits; positions inside the joint limits
+// (braking distance); the TCP below ee_speed_scale x ee_v_max, slowing
+// towards the workspace faces (braking curves), and its acceleration below
+// ee_accel_scale x ee_a_max, also while braking.
 void Controller::generate(const Target* target, JointCommand& out) noexcept {
   const double dt = static_cast<double>(cfg_.period_ns) * 1e-9;
   const auto& L = cfg_.limits;
   const double s = cfg_.limit_scale;
-  Joints v_des{};
+  // Desired joint velocity: tracking, capped by the braking distance to each joint limit.
+  Joints v_des{}, v_lo{}, v_hi{};
   for (size_t j = 0; j < kJoints; ++j) {
     const double vmax = s * L.dq_max[j], amax = s * L.ddq_max[j];
     double vd = 0;
@@ -240,35 +242,63 @@ void Controller::generate(const Target* target, JointCommand& out) noexcept {
     // Braking distance to the joint limits at half the acceleration.
     const double up = L.q_max[j] - cfg_.position_margin_rad / 2 - q_[j];
     const double down = q_[j] - (L.q_min[j] + cfg_.position_margin_rad / 2);
-    const double cap_up = up > 0 ? std::sqrt(amax * up) : 0.0, cap_down = down > 0 ? std::sqrt(amax * down) : 0.0;
-    v_des[j] = std::clamp(vd, -std::min(vmax, cap_down), std::min(vmax, cap_up));
+    v_hi[j] = std::min(vmax, up > 0 ? std::sqrt(amax * up) : 0.0);
+    v_lo[j] = -std::min(vmax, down > 0 ? std::sqrt(amax * down) : 0.0);
+    v_des[j] = std::clamp(vd, v_lo[j], v_hi[j]);
   }
-  // TCP speed: scale the desired joint velocity down if the TCP would be too fast.
-  {
-    const auto J = jacobian(q_);
-    double vx = 0, vy = 0, vz = 0;
-    for (size_t j = 0; j < kJoints; ++j) {
-      vx += J[0 * kJoints + j] * v_des[j];
-      vy += J[1 * kJoints + j] * v_des[j];
-      vz += J[2 * kJoints + j] * v_des[j];
-    }
-    const double speed = std::sqrt(vx * vx + vy * vy + vz * vz), cap = cfg_.ee_speed_scale * L.ee_v_max;
-    if (speed > cap) {
-      for (auto& v : v_des) v *= cap / speed;
-    }
+  const auto J = jacobian(q_);
+  // Cartesian shaping; its corrections can push a joint against its cap,
+  // so the two alternate (a few rounds converge: the caps are far apart).
+  for (int round = 0; round < 3; ++round) {
+    shape_velocity(v_des, J, prev_ee_);
+    for (size_t j = 0; j < kJoints; ++j) v_des[j] = std::clamp(v_des[j], v_lo[j], v_hi[j]);
   }
+  Joints a_new{}, a_lo{}, a_hi{}, a_brake{};
   for (size_t j = 0; j < kJoints; ++j) {
     const double vmax = s * L.dq_max[j], amax = s * L.ddq_max[j], jmax = s * L.dddq_max[j];
-    double ad = cfg_.velocity_gain * (v_des[j] - v_[j]);
-    // Acceleration that can still be ramped to zero (at jmax) before vmax.
+    const double ad = cfg_.velocity_gain * (v_des[j] - v_[j]);
+    // Acceleration that can still be ramped to zero (at jmax) before vmax,
+    // within the jerk limit of the current acceleration.
     const double a_up = std::sqrt(2 * jmax * std::max(0.0, vmax - v_[j]));
-    const double a_lo = -std::sqrt(2 * jmax * std::max(0.0, vmax + v_[j]));
-    ad = std::clamp(ad, std::max(-amax, a_lo), std::min(amax, a_up));
-    const double a_new = a_[j] + std::clamp(ad - a_[j], -jmax * dt, jmax * dt);
-    const double v_new = v_[j] + a_new * dt;
-    a_[j] = a_new;
-    v_[j] = v_new;
-    q_[j] += v_new * dt;
+    const double a_dn = -std::sqrt(2 * jmax * std::max(0.0, vmax + v_[j]));
+    a_hi[j] = std::min({amax, a_up, a_[j] + jmax * dt});
+    a_lo[j] = std::max({-amax, a_dn, a_[j] - jmax * dt});
+    if (a_lo[j] > a_hi[j]) a_lo[j] = a_hi[j] = std::clamp(0.0, a_[j] - jmax * dt, a_[j] + jmax * dt);
+    a_new[j] = std::clamp(ad, a_lo[j], a_hi[j]);
+    a_brake[j] = ad;
+    // The Cartesian corrections below may not move a joint so fast towards
+    // its limit that it could no longer stop before it at full deceleration
+    // (unless the tracker already did; it keeps a wider margin).
+    const double up = L.q_max[j] - cfg_.position_margin_rad / 4 - q_[j];
+    const double down = q_[j] - (L.q_min[j] + cfg_.position_margin_rad / 4);
+    const double v_stop_hi = up > 0 ? std::sqrt(2 * amax * up) : 0.0;
+    const double v_stop_lo = down > 0 ? -std::sqrt(2 * amax * down) : 0.0;
+    a_hi[j] = std::max(a_new[j], std::min(a_hi[j], (v_stop_hi - v_[j]) / dt));
+    a_lo[j] = std::min(a_new[j], std::max(a_lo[j], (v_stop_lo - v_[j]) / dt));
+  }
+  if (target == nullptr) {
+    // Braking: every joint's deceleration scaled by one factor (and the jerk
+    // towards it by another), so the joint velocity shrinks along its own
+    // direction and the TCP stops on the path it was on. Braking each joint
+    // at its own limit instead bends the path: a joint that stops first
+    // uncovers another's motion, and the TCP can even speed up and leave
+    // the workspace while "decelerating".
+    double f = 1.0, t = 1.0;
+    for (size_t j = 0; j < kJoints; ++j) {
+      const double amax = s * L.ddq_max[j];
+      if (std::fabs(a_brake[j]) > amax) f = std::min(f, amax / std::fabs(a_brake[j]));
+    }
+    for (size_t j = 0; j < kJoints; ++j) {
+      const double jmax = s * L.dddq_max[j], step = std::fabs(f * a_brake[j] - a_[j]);
+      if (step > jmax * dt) t = std::min(t, jmax * dt / step);
+    }
+    for (size_t j = 0; j < kJoints; ++j) a_new[j] = std::clamp(a_[j] + t * (f * a_brake[j] - a_[j]), a_lo[j], a_hi[j]);
+  }
+  limit_tcp(a_new, a_lo, a_hi, J);
+  for (size_t j = 0; j < kJoints; ++j) {
+    a_[j] = a_new[j];
+    v_[j] += a_new[j] * dt;
+    q_[j] += v_[j] * dt;
   }
   // Gripper: rate limited to its speed.
   const double g_goal = target != nullptr ? std::clamp(target->gripper, 0.0, L.gripper_max_m) : gripper_;
@@ -278,10 +308,173 @@ void Controller::generate(const Target* target, JointCommand& out) noexcept {
   out.gripper_width_m = gripper_;
 }
 
+void Controller::shape_velocity(Joints& v_des, const std::array<double, 42>& J, const std::array<double, 3>& p) const noexcept {
+  const auto& W = cfg_.workspace;
+  const double cap = cfg_.ee_speed_scale * cfg_.limits.ee_v_max, ab = cfg_.workspace_braking_m_s2;
+  Vec3 u{};
+  for (size_t k = 0; k < 3; ++k) {
+    for (size_t j = 0; j < kJoints; ++j) u[k] += J[k * kJoints + j] * v_des[j];
+  }
+  // Near a face the TCP also slows along it, to the speed it could stop
+  // from within the distance at the face's braking deceleration (but never
+  // below a crawl): sliding fast along a face leaves no room for the
+  // velocity terms of the kinematics when the arm brakes or turns.
+  double d_min = 1e9;
+  for (size_t k = 0; k < 3; ++k) d_min = std::min({d_min, W.max[k] - p[k], p[k] - W.min[k]});
+  const double near_cap = std::max(cfg_.workspace_crawl_m_s, std::sqrt(2 * ab * std::max(0.0, d_min)));
+  const double speed = std::sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2]), cap_here = std::min(cap, near_cap);
+  if (speed > cap_here) {
+    for (auto& v : v_des) v *= cap_here / speed;
+    for (auto& c : u) c *= cap_here / speed;
+  }
+  // Towards each face: at most the speed from which the TCP stops at the
+  // face; at or beyond a face, nothing outwards.
+  Vec3 dx{};
+  bool any = false;
+  for (size_t k = 0; k < 3; ++k) {
+    const double room_hi = W.max[k] - p[k], room_lo = p[k] - W.min[k];
+    const double hi = room_hi > 0 ? std::sqrt(2 * ab * room_hi) : 0.0;
+    const double lo = room_lo > 0 ? std::sqrt(2 * ab * room_lo) : 0.0;
+    if (u[k] > hi) dx[k] = hi - u[k];
+    if (u[k] < -lo) dx[k] = -lo - u[k];
+    any = any || dx[k] != 0.0;
+  }
+  if (!any) return;
+  const Joints dq = translation_pinv(J, dx);
+  for (size_t j = 0; j < kJoints; ++j) v_des[j] += dq[j];
+}
+
+std::array<double, 3> Controller::tcp_velocity_next(const Joints& a) const noexcept {
+  const double dt = static_cast<double>(cfg_.period_ns) * 1e-9;
+  Joints q;
+  for (size_t j = 0; j < kJoints; ++j) q[j] = q_[j] + (v_[j] + a[j] * dt) * dt;
+  const auto p = position(forward_kinematics(q));
+  std::array<double, 3> v;
+  for (size_t k = 0; k < 3; ++k) v[k] = (p[k] - prev_ee_[k]) / dt;
+  return v;
+}
+
+void Controller::limit_tcp(Joints& a, const Joints& a_lo, const Joints& a_hi, const std::array<double, 42>& J) const noexcept {
+  const double dt = static_cast<double>(cfg_.period_ns) * 1e-9;
+  const double cap = cfg_.ee_accel_scale * cfg_.limits.ee_a_max, ab = cfg_.workspace_braking_m_s2;
+  const double vcap = 0.5 * (1.0 + cfg_.ee_speed_scale) * cfg_.limits.ee_v_max;
+  const auto& W = cfg_.workspace;
+  // The next command's TCP velocity and acceleration (finite differences
+  // over the commands sent, exactly as the last check computes them) are
+  // affine in the joint accelerations through J (to O(dt)). Each round
+  // computes them with the exact kinematics and asks for the smallest
+  // change of the TCP acceleration that (1) brings it radially onto the
+  // cap, then (2) keeps the velocity towards each face within its braking
+  // curve at the next position (the box has the last word: it is what the
+  // arm can hit); the joint change is the least-norm one over the joints
+  // still free to move that way (a joint clamped at a bound is left out of
+  // the next round: an active set).
+  std::array<bool, kJoints> free;
+  free.fill(true);
+  for (int round = 0; round < 8; ++round) {
+    const auto vn = tcp_velocity_next(a);
+    std::array<double, 3> acc, want;
+    for (size_t k = 0; k < 3; ++k) acc[k] = want[k] = (vn[k] - prev_ee_v_[k]) / dt;
+    // Speed: radially back under its cap (the tracker aims below it).
+    const double speed = std::sqrt(vn[0] * vn[0] + vn[1] * vn[1] + vn[2] * vn[2]);
+    if (speed > vcap) {
+      for (size_t k = 0; k < 3; ++k) want[k] += vn[k] * (vcap / speed - 1.0) / dt;
+    }
+    // Faces first: the velocity towards each face within its braking curve.
+    std::array<bool, 3> face{};
+    for (size_t k = 0; k < 3; ++k) {
+      const double v = vn[k] + (want[k] - acc[k]) * dt, p = prev_ee_[k] + v * dt;
+      const double room_hi = W.max[k] - p, room_lo = p - W.min[k];
+      const double hi = room_hi > 0 ? std::sqrt(2 * ab * room_hi) : 0.0;
+      const double lo = room_lo > 0 ? std::sqrt(2 * ab * room_lo) : 0.0;
+      if (v > hi) want[k] += (hi - v) / dt, face[k] = true;
+      if (v < -lo) want[k] += (-lo - v) / dt, face[k] = true;
+    }
+    // Then the acceleration cap, taken from the axes without a face to
+    // respect (radially from all only when the faces alone exceed it).
+    double n_face = 0, n_free = 0;
+    for (size_t k = 0; k < 3; ++k) (face[k] ? n_face : n_free) += want[k] * want[k];
+    if (n_face + n_free > cap * cap) {
+      if (n_face < cap * cap && n_free > 0) {
+        const double f = std::sqrt((cap * cap - n_face) / n_free) * 0.97;
+        for (size_t k = 0; k < 3; ++k) if (!face[k]) want[k] *= f;
+      } else {
+        const double f = 0.97 * cap / std::sqrt(n_face + n_free);
+        for (size_t k = 0; k < 3; ++k) want[k] *= f;
+      }
+    }
+    std::array<double, 3> d_acc;
+    for (size_t k = 0; k < 3; ++k) d_acc[k] = std::fabs(want[k] - acc[k]) > 1e-9 ? want[k] - acc[k] : 0.0;
+    if (d_acc[0] == 0.0 && d_acc[1] == 0.0 && d_acc[2] == 0.0) return;
+    // Step along the least-norm change over the free joints until the first
+    // one reaches a bound; that joint is fixed, and the rest of the change
+    // is asked of the others (up to seven times), rather than clamping a
+    // full step, which overshoots and leaves joints at bounds that pull the
+    // TCP elsewhere.
+    bool clamped = false;
+    std::array<double, 3> rest = d_acc;
+    for (int pass = 0; pass < kJoints; ++pass) {
+      const Joints da = translation_pinv(J, rest, 1e-3, &free);
+      double alpha = 1.0;
+      int limiting = -1;
+      for (size_t j = 0; j < kJoints; ++j) {
+        if (!free[j] || da[j] == 0.0) continue;
+        const double room = da[j] > 0 ? a_hi[j] - a[j] : a_lo[j] - a[j];
+        const double f = std::max(0.0, room / da[j]);
+        if (f < alpha) alpha = f, limiting = static_cast<int>(j);
+      }
+      for (size_t j = 0; j < kJoints; ++j) a[j] = std::clamp(a[j] + alpha * da[j], a_lo[j], a_hi[j]);
+      if (limiting < 0) break;
+      free[static_cast<size_t>(limiting)] = false;
+      clamped = true;
+      for (auto& r : rest) r *= 1.0 - alpha;
+    }
+    if (!clamped && round >= 3) break;
+  }
+  // Where the projection could not get there within the joint bounds (every
+  // joint at an acceleration or jerk bound), the TCP acceleration may still
+  // be above the limit. Then the largest step from the previous joint
+  // accelerations (whose command passed the last check; with them
+  // unchanged the TCP acceleration moves only through the slow velocity
+  // terms) towards `a` that is within the limit and no further out of a
+  // face than `a` itself.
+  auto judge = [&](const Joints& x, double& acc, double& out) {
+    const auto vn = tcp_velocity_next(x);
+    double n2 = 0;
+    out = 0;  // how far the velocity is beyond the faces' braking curves
+    for (size_t k = 0; k < 3; ++k) {
+      n2 += std::pow((vn[k] - prev_ee_v_[k]) / dt, 2);
+      const double p = prev_ee_[k] + vn[k] * dt;
+      const double room_hi = W.max[k] - p, room_lo = p - W.min[k];
+      const double hi = room_hi > 0 ? std::sqrt(2 * ab * room_hi) : 0.0;
+      const double lo = room_lo > 0 ? std::sqrt(2 * ab * room_lo) : 0.0;
+      out += std::max(0.0, std::max(vn[k] - hi, -lo - vn[k]));
+    }
+    acc = std::sqrt(n2);
+  };
+  const double hard = 0.99 * cfg_.limits.ee_a_max;
+  double acc_a, out_a;
+  judge(a, acc_a, out_a);
+  if (acc_a <= hard) return;
+  const Joints best = a;
+  for (double f : {0.75, 0.5, 0.25, 0.0}) {
+    Joints x;
+    for (size_t j = 0; j < kJoints; ++j) x[j] = std::clamp(a_[j] + f * (best[j] - a_[j]), a_lo[j], a_hi[j]);
+    double acc, out;
+    judge(x, acc, out);
+    if (acc <= hard && out <= out_a + 1e-6) {
+      a = x;
+      return;
+    }
+  }
+}
+
 // The last check before a command leaves: finite, inside the joint limits,
 // velocity / acceleration / jerk (finite differences of the commands sent,
-// as the robot evaluates them) within the limits, TCP inside the workspace
-// (or not moving further out) and below the TCP speed limit.
+// as the robot evaluates them) within the limits; the TCP inside the
+// workspace (within the tolerance, or not further out than the previous
+// command), its speed and acceleration (finite differences) within the
+// limits. 100 % of every limit.
 Controller::Check Controller::command_safe(const JointCommand& c) const noexcept {
   const double dt = static_cast<double>(cfg_.period_ns) * 1e-9;
   const auto& L = cfg_.limits;
@@ -305,11 +498,13 @@ Controller::Check Controller::command_safe(const JointCommand& c) const noexcept
     out_now += std::max(0.0, std::max(W.min[k] - p[k], p[k] - W.max[k]));
     out_before += std::max(0.0, std::max(W.min[k] - prev_ee_[k], prev_ee_[k] - W.max[k]));
   }
-  if (out_now > cfg_.workspace_tolerance_m && out_now > out_before + 1e-9) return Check::kWorkspace;
+  // 5 um per cycle: the second-order motion the generator's linear
+  // shaping does not see; it never moves out on purpose.
+  if (out_now > cfg_.workspace_tolerance_m && out_now > out_before + 5e-6) return Check::kWorkspace;
   const std::array<double, 3> v{(p[0] - prev_ee_[0]) / dt, (p[1] - prev_ee_[1]) / dt, (p[2] - prev_ee_[2]) / dt};
-  if (std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) > L.ee_v_max) return Check::kWorkspace;
+  if (std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) > L.ee_v_max) return Check::kTcpSpeed;
   const double ax = (v[0] - prev_ee_v_[0]) / dt, ay = (v[1] - prev_ee_v_[1]) / dt, az = (v[2] - prev_ee_v_[2]) / dt;
-  if (std::sqrt(ax * ax + ay * ay + az * az) > L.ee_a_max) return Check::kWorkspace;
+  if (std::sqrt(ax * ax + ay * ay + az * az) > L.ee_a_max) return Check::kTcpAccel;
   return Check::kOk;
 }
 
@@ -322,6 +517,7 @@ bool Controller::reference(int64_t t, Joints& q) noexcept {
 
 void Controller::publish(const RobotSample& s, int64_t now_ns) noexcept {
   snap_.t_ns = now_ns;
+  snap_.cycle = counters_.cycles.load(std::memory_order_relaxed);
   snap_.q = s.q;
   snap_.dq = s.dq;
   snap_.tau = s.tau;
@@ -435,12 +631,17 @@ bool Controller::on_cycle(const RobotSample& s, int64_t now_ns, JointCommand& ou
     }
   }
   if (const Check chk = command_safe(out); chk != Check::kOk) {
-    // The TCP leaving the workspace (or too fast): brake. A joint-level
-    // failure is never expected (the generator keeps margins); if it
-    // happens, brake from the last safe state too. Braking is accepted on
-    // the joint check alone: stopping is always the safe direction.
-    (chk == Check::kJoint ? counters_.safety_violations : counters_.workspace_stops)
-        .fetch_add(1, std::memory_order_relaxed);
+    // A command the generator should never produce (it keeps margins to
+    // every limit): brake from the last state sent instead, counted. The
+    // braking command passes the same check, every limit included (the
+    // generator brakes within the joint and TCP limits and never outwards
+    // from the workspace); if even it fails, that is a safety violation,
+    // and it is still the gentlest command available (stopping dead would
+    // break the acceleration limits for certain).
+    auto& counter = chk == Check::kJoint       ? counters_.safety_violations
+                    : chk == Check::kWorkspace ? counters_.workspace_stops
+                                               : counters_.tcp_limit_stops;
+    counter.fetch_add(1, std::memory_order_relaxed);
     q_ = q0;
     v_ = v0;
     a_ = a0;
@@ -449,17 +650,7 @@ bool Controller::on_cycle(const RobotSample& s, int64_t now_ns, JointCommand& ou
     n_plans_ = 0;
     active_ = -1;
     generate(nullptr, out);
-    if (command_safe(out) == Check::kJoint) {
-      // Last resort: brake from the state of the last command sent. That
-      // state passed this check, and braking from it stays within the
-      // limits by construction; a command that stopped dead instead would
-      // itself break the acceleration limit.
-      q_ = prev_q_;
-      v_ = prev_v_;
-      a_ = prev_a_;
-      gripper_ = g0;
-      generate(nullptr, out);
-    }
+    if (command_safe(out) != Check::kOk) counters_.safety_violations.fetch_add(1, std::memory_order_relaxed);
   }
   for (size_t j = 0; j < kJoints; ++j) {
     const double dt = static_cast<double>(cfg_.period_ns) * 1e-9;

@@ -74,6 +74,23 @@ RobotLimits panda_limits() noexcept {
   return l;
 }
 
+Joints translation_pinv(const std::array<double, 42>& J, const Vec3& dx, double damping,
+                        const std::array<bool, kJoints>* use) noexcept {
+  Eigen::Matrix<double, 3, 7> jp;
+  for (int r = 0; r < 3; ++r) {
+    for (int c = 0; c < kJoints; ++c) {
+      const bool on = use == nullptr || (*use)[static_cast<size_t>(c)];
+      jp(r, c) = on ? J[static_cast<size_t>(r * kJoints + c)] : 0.0;
+    }
+  }
+  const Eigen::Matrix3d a = jp * jp.transpose() + damping * damping * Eigen::Matrix3d::Identity();
+  const Eigen::Vector3d y = a.ldlt().solve(Eigen::Vector3d(dx[0], dx[1], dx[2]));
+  const Eigen::Matrix<double, 7, 1> q = jp.transpose() * y;
+  Joints out;
+  for (int j = 0; j < kJoints; ++j) out[static_cast<size_t>(j)] = q(j);
+  return out;
+}
+
 Pose forward_kinematics(const Joints& q) noexcept {
   M4 joint[kJoints], tcp;
   frames(q, joint, tcp);

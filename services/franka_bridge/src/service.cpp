@@ -30,6 +30,11 @@ namespace pp::franka_bridge {
 
 namespace {
 
+// History of the chunk reader: far more than arrive between two takes at
+// any sane rate (the policy publishes at 10-30 Hz).
+constexpr int32_t kChunkReaderSamples = 32;
+constexpr int32_t kChunkReaderInstances = 8;
+
 pp_msg_ControlMode wire_mode(BridgeMode m) {
   switch (m) {
     case BridgeMode::kIdle: return pp_msg_CONTROL_MODE_IDLE;
@@ -83,8 +88,14 @@ struct BridgeService::Impl {
   std::atomic<bool> control_failed{false};
   std::string control_error;
   service::StatusReport report;
-  uint64_t state_seq = 0, deadline_events = 0, liveliness_events = 0, recoveries = 0, chunks_other_cell = 0;
+  uint64_t state_seq = 0, deadline_events = 0, liveliness_events = 0, recoveries = 0;
   uint64_t last_deadline_total = 0;
+  // Chunk outcomes decided here (the gate counts its own; the reader counts
+  // other cells, malformed and oversized samples): with them every chunk
+  // DDS delivers is counted exactly once.
+  uint64_t chunks_accepted = 0, chunks_rejected_estop = 0, chunks_rejected_handoff = 0;
+  // The writer whose chunks are executing (publication handle), 0: none.
+  dds_instance_handle_t producer = 0;
   bool estop_engaged = false;
   std::string last_problem, rt_report;
   Plan plan;  // reused: the gate fills it, submit() copies it
@@ -100,15 +111,14 @@ struct BridgeService::Impl {
     last_problem = std::move(p);
   }
 
-  void on_chunk(const pp_msg_ActionChunk& c) {
-    if (cfg.identity().cell_id() != c.cell_id) {
-      ++chunks_other_cell;
-      return;
-    }
+  // Chunks of other cells never get here: the reader's content filter drops
+  // them inside DDS (counted as chunks_rejected_other_cell).
+  void on_chunk(const pp_msg_ActionChunk& c, const dds_sample_info_t& info) {
     const int64_t now = wall_ns();
     rate_chunks.tick(mono_ns());
     if (estop_engaged) {
-      problem("chunk " + std::to_string(c.header.seq) + " ignored: emergency stop engaged");
+      ++chunks_rejected_estop;
+      problem("chunk " + std::to_string(c.header.seq) + " rejected: emergency stop engaged");
       return;
     }
     std::string why;
@@ -117,8 +127,29 @@ struct BridgeService::Impl {
       problem(std::string("rejected chunk ") + std::to_string(c.header.seq) + " (" + to_string(r) + "): " + why);
       return;
     }
+    if (!controller->submit(plan)) {
+      ++chunks_rejected_handoff;
+      problem("chunk " + std::to_string(c.header.seq) + " rejected: the control thread's queue is full");
+      return;
+    }
+    ++chunks_accepted;
+    producer = info.publication_handle;
     lat_chunk_age.record(now - c.source_capture_ns);  // accepted: a bounded age
-    controller->submit(plan);
+  }
+
+  // Liveliness is per writer: only the loss of the writer whose chunks are
+  // executing holds this cell (another cell's producer may come and go).
+  // Changes can coalesce between two reads, so "no writer alive at all"
+  // also counts when a producer was active.
+  void on_liveliness(const dds::ReaderEvents& ev) {
+    const bool lost = ev.not_alive_change > 0 || ev.alive_change < 0;
+    if (!lost || producer == 0) return;
+    if (ev.liveliness_last_writer != producer && ev.alive_writers > 0) return;
+    producer = 0;
+    ++liveliness_events;
+    controller->request_hold(kHoldLiveliness);
+    gate->reset();  // a restarted policy starts its sequence over
+    problem("chunk producer lost liveliness: holding");
   }
 
   void publish_state() {
@@ -138,6 +169,7 @@ struct BridgeService::Impl {
     st.control_mode = wire_mode(s.mode);
     st.error_flags = s.error_flags;
     st.active_chunk_seq = s.active_seq;
+    st.control_cycle = s.cycle;
     state_writer->write(st);
   }
 
@@ -147,12 +179,22 @@ struct BridgeService::Impl {
     const Snapshot s = controller->snapshot();
     r.rate("chunks_in", rate_chunks.take(mono_ns()).hz);
     r.latency("chunk_age_at_arrival", lat_chunk_age);
-    r.counter("chunks_accepted", gate->accepted());
+    // Outcomes: every chunk delivered by DDS is counted under exactly one.
+    r.counter("chunks_accepted", chunks_accepted);
     for (int i = 1; i < static_cast<int>(Rejection::kCount); ++i) {
       r.counter(std::string("chunks_rejected_") + to_string(static_cast<Rejection>(i)), gate->rejected(static_cast<Rejection>(i)));
     }
-    r.counter("chunks_invalid_on_wire", chunk_reader->counters().invalid + chunk_reader->counters().too_large);
-    r.counter("chunks_other_cell", chunks_other_cell);
+    r.counter("chunks_rejected_invalid_on_wire", chunk_reader->counters().invalid + chunk_reader->counters().too_large);
+    r.counter("chunks_rejected_other_cell", chunk_reader->counters().filtered);
+    r.counter("chunks_rejected_estop", chunks_rejected_estop);
+    r.counter("chunks_rejected_handoff_full", chunks_rejected_handoff);
+    // DDS-level events on the chunk reader (not outcomes: a sample over the
+    // resource limits is retried by a reliable writer).
+    {
+      const auto [lost, over] = chunk_reader->samples_lost_rejected();
+      r.counter("chunk_samples_lost", lost);
+      r.counter("chunk_samples_over_limits", over);
+    }
     r.counter("cycles", k.cycles);
     r.counter("plans_started", k.plans_started);
     r.counter("trajectory_ends", k.trajectory_ends);
@@ -162,6 +204,7 @@ struct BridgeService::Impl {
     r.counter("emergency_stops", k.estops);
     r.counter("safety_violations", k.safety_violations);
     r.counter("workspace_stops", k.workspace_stops);
+    r.counter("tcp_limit_stops", k.tcp_limit_stops);
     r.counter("robot_faults", k.faults);
     r.counter("recoveries", recoveries);
     r.counter("handoff_full", k.queue_full);
@@ -250,7 +293,30 @@ BridgeService::BridgeService(const config::FrankaBridgeConfig& cfg) : impl_(std:
     cq.deadline_ns = static_cast<int64_t>(cfg.chunk_deadline_ms() * 1e6);
     cq.lease_ns = static_cast<int64_t>(cfg.chunk_lease_ms() * 1e6);
   }
-  m.chunk_reader = std::make_unique<dds::Reader<pp_msg_ActionChunk>>(*m.participant, cq, eo);
+  // Per-cell isolation and bounded memory: a content filter keeps other
+  // cells' chunks out of the reader (no instance, no deadline, no history of
+  // theirs), and resource limits bound what the reader may hold whatever
+  // remote writers send. Cyclone filters data samples only: a dispose of a
+  // foreign key (no data) still creates an instance, hence the instance
+  // limit (a few: this cell's instance, and room for such keys until they
+  // are taken and dropped).
+  // Best-effort: a reliable reader at a resource limit rejects a sample,
+  // and Cyclone then holds back everything after it from that writer (and
+  // the delivery queue it shares) until it is delivered, so one writer of
+  // foreign disposes stalled every chunk and the emergency stop in tests.
+  // A late retransmission of a chunk is useless anyway (chunks are
+  // stamped; the next one supersedes it); a lost one is covered by the
+  // receding horizon and, if chunks stop, the deadline. Keep-last: at most
+  // kChunkReaderSamples between two takes.
+  cq.reliability = dds::Reliability::kBestEffort;
+  cq.depth = kChunkReaderSamples;
+  cq.max_instances = kChunkReaderInstances;
+  cq.max_samples_per_instance = kChunkReaderSamples;
+  const std::string cell = cfg.identity().cell_id();
+  m.chunk_reader = std::make_unique<dds::Reader<pp_msg_ActionChunk>>(
+      *m.participant, cq, eo, [cell](const pp_msg_ActionChunk& c) {
+        return std::strncmp(c.cell_id, cell.c_str(), sizeof(c.cell_id)) == 0;
+      });
   m.estop_reader = std::make_unique<dds::Reader<pp_msg_EmergencyStop>>(*m.participant, service::qos(cfg.dds(), "commands"), eo);
   m.state_writer = std::make_unique<dds::Writer<pp_msg_RobotState>>(*m.participant, service::qos(cfg.dds(), "state"), eo);
   m.status_writer = std::make_unique<dds::Writer<pp_msg_ServiceStatus>>(*m.participant);
@@ -292,8 +358,10 @@ int BridgeService::run() {
   } join_control{m, control};
   dds::WaitSet ws(*m.participant);
   ws.on_data(*m.chunk_reader, [&] {
-    m.chunk_reader->take_each([&](const pp_msg_ActionChunk& c, const dds_sample_info_t&) { m.on_chunk(c); });
+    m.chunk_reader->take_each([&](const pp_msg_ActionChunk& c, const dds_sample_info_t& info) { m.on_chunk(c, info); });
   });
+  // The deadline is per instance, and the filtered reader holds this cell's
+  // instance only: another cell's stream cannot miss it.
   ws.on_status(m.chunk_reader->handle(), DDS_REQUESTED_DEADLINE_MISSED_STATUS | DDS_LIVELINESS_CHANGED_STATUS,
                [&](uint32_t changed) {
                  const auto ev = m.chunk_reader->events();
@@ -303,12 +371,7 @@ int BridgeService::run() {
                    m.controller->request_hold(kHoldDeadline);
                    m.problem("chunk deadline missed: holding");
                  }
-                 if ((changed & DDS_LIVELINESS_CHANGED_STATUS) != 0 && ev.alive_writers == 0 && ev.not_alive_writers > 0) {
-                   ++m.liveliness_events;
-                   m.controller->request_hold(kHoldLiveliness);
-                   m.gate->reset();  // a restarted policy starts its sequence over
-                   m.problem("chunk producer lost liveliness: holding");
-                 }
+                 if ((changed & DDS_LIVELINESS_CHANGED_STATUS) != 0) m.on_liveliness(ev);
                });
   ws.on_data(*m.estop_reader, [&] {
     m.estop_reader->take_each([&](const pp_msg_EmergencyStop& e, const dds_sample_info_t&) {

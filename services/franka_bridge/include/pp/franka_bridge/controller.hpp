@@ -12,6 +12,7 @@
 
 #include <array>
 #include <atomic>
+#include <cstddef>
 #include <cstdint>
 #include <type_traits>
 
@@ -57,8 +58,20 @@ struct ControllerConfig {
   double limit_scale = 0.9;          ///< the generator uses this share of the velocity/acceleration/jerk limits
   double position_margin_rad = 0.05; ///< targets stay this far inside the joint limits
   double ee_speed_scale = 0.8;       ///< the generator keeps the TCP below this share of ee_v_max
+  double ee_accel_scale = 0.8;       ///< the generator keeps the TCP acceleration below this share of ee_a_max
   Workspace workspace;
-  double workspace_tolerance_m = 0.02;
+  /// The generator slows the TCP towards each face of the workspace box so
+  /// that it could stop at the face with this deceleration (m/s^2): the
+  /// speed towards a face d metres away is at most sqrt(2 a d), and zero
+  /// at or beyond it (outside the box the TCP may only move back in or
+  /// along the faces).
+  double workspace_braking_m_s2 = 3.0;
+  /// Near a face the TCP speed along it is held to the same braking curve
+  /// of the distance to the nearest face, but never below this crawl.
+  double workspace_crawl_m_s = 0.1;
+  /// The last check stops a command whose TCP is more than this outside the
+  /// box and further out than the previous command's.
+  double workspace_tolerance_m = 0.005;
   double position_gain = 30.0;       ///< 1/s, target tracking
   double velocity_gain = 60.0;       ///< 1/s
 };
@@ -69,7 +82,7 @@ enum HoldReason : uint32_t { kHoldDeadline = 1, kHoldLiveliness = 2, kHoldReject
 /// Monotonic counters, readable from any thread.
 struct ControllerCounters {
   std::atomic<uint64_t> cycles{0}, plans_started{0}, plans_replaced{0}, trajectory_ends{0}, hold_requests{0},
-      estops{0}, safety_violations{0}, workspace_stops{0}, faults{0}, queue_full{0};
+      estops{0}, safety_violations{0}, workspace_stops{0}, tcp_limit_stops{0}, faults{0}, queue_full{0};
 };
 
 /// State of the latest cycle, for RobotState and ServiceStatus.
@@ -81,6 +94,7 @@ struct Snapshot {
   uint64_t error_flags = 0;
   uint64_t active_seq = 0;
   uint32_t active_epoch = 0;
+  uint64_t cycle = 0;  ///< control cycles so far (this one included)
 };
 
 static_assert(std::is_trivially_copyable_v<Snapshot>, "the seqlock copies Snapshot as words");
@@ -123,7 +137,18 @@ class Controller final : public CycleHandler {
   Target target_at(int64_t t_ns, bool advance) noexcept;
   bool plan_point(const Plan& p, int64_t t_ns, Joints& q, double& g) const noexcept;
   void generate(const Target* target, JointCommand& out) noexcept;
-  enum class Check { kOk, kJoint, kWorkspace };
+  /// Cartesian shaping of a desired joint velocity: TCP speed cap and the
+  /// braking curves towards the workspace faces (in place).
+  void shape_velocity(Joints& v_des, const std::array<double, 42>& J, const std::array<double, 3>& p) const noexcept;
+  /// Keeps the next command's TCP acceleration (finite differences over the
+  /// commands sent, as the last check computes it) below the generator's
+  /// cap and its velocity towards each workspace face within the braking
+  /// curve, by the smallest change of the joint accelerations `a` within
+  /// [a_lo, a_hi] (in place). Also while braking.
+  void limit_tcp(Joints& a, const Joints& a_lo, const Joints& a_hi, const std::array<double, 42>& J) const noexcept;
+  /// TCP velocity of the next command with joint accelerations `a`.
+  std::array<double, 3> tcp_velocity_next(const Joints& a) const noexcept;
+  enum class Check { kOk, kJoint, kWorkspace, kTcpSpeed, kTcpAccel };
   Check command_safe(const JointCommand& c) const noexcept;
   void publish(const RobotSample& s, int64_t now_ns) noexcept;
 

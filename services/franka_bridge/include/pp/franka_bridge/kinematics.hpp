@@ -22,6 +22,13 @@ Pose forward_kinematics(const Joints& q) noexcept;
 std::array<double, 42> jacobian(const Joints& q) noexcept;
 
 Vec3 position(const Pose& p) noexcept;
+/// The smallest joint vector (damped least squares, `damping` = lambda)
+/// whose TCP translation through `J` (rows 0..2 of jacobian()) is `dx`:
+/// J_p^T (J_p J_p^T + lambda^2 I)^-1 dx. Used to remove a Cartesian
+/// component from a joint velocity or acceleration.
+/// Joints whose `use` is false get no share (their columns are left out).
+Joints translation_pinv(const std::array<double, 42>& J, const Vec3& dx, double damping = 0.01,
+                        const std::array<bool, kJoints>* use = nullptr) noexcept;
 /// Rotation vector (axis * angle) of a pose's rotation.
 Vec3 rotation_vector(const Pose& p) noexcept;
 /// The pose with position `t` and rotation `rotvec`.
