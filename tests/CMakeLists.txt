@@ -27,8 +27,9 @@ target_compile_definitions(pp_tests PRIVATE
   PP_TEST_POLICY_RUN="$<TARGET_FILE:pp_policy_run>"
   PP_TEST_POLICY_TRUNK="$<TARGET_FILE:pp_policy_trunk_main>"
   PP_TEST_FRANKA_BRIDGE="$<TARGET_FILE:pp_franka_bridge_main>"
+  PP_TEST_ADVERSARY="$<TARGET_FILE:pp_bridge_adversary>"
   PP_TEST_SOURCE_DIR="${PP_SOURCE_DIR}")
-add_dependencies(pp_tests pp_test_peer ppctl pp_loopback_demo pp_encode pp_camera_encoder_main pp_policy_run pp_policy_trunk_main pp_franka_bridge_main)
+add_dependencies(pp_tests pp_test_peer ppctl pp_loopback_demo pp_encode pp_camera_encoder_main pp_policy_run pp_policy_trunk_main pp_franka_bridge_main pp_bridge_adversary)
 if(PP_HAVE_FASTDDS_INTEROP)
   target_compile_definitions(pp_tests PRIVATE PP_TEST_FASTDDS_LISTEN="$<TARGET_FILE:pp_fastdds_listen>")
   add_dependencies(pp_tests pp_fastdds_listen)
@@ -49,6 +50,7 @@ set_tests_properties(FeaturesStream.TwoMegabytesAt30HzZeroLoss Events.DeadlineMi
   CameraEncoder.HotSwapsTheEncoderAtAFrameBoundary
   PolicyTrunk.PublishesChunksFromFeaturesAndRefusesMismatchedEncodersAndShapes
   FrankaBridge.DrivesSimFrankaFromPublishedChunksAndHoldsWhenTheyStop FrankaBridge.RealTimeRequiredAndDeniedFailsLoudly
+  FrankaBridge.AdversarialPublisherBreaksNoLimitAndAnotherCellCausesNoHold
   Demo.LoopbackDemoRunsThePipelineEndToEnd Pipeline.KilledEncoderMakesTheBridgeHoldAndARestartResumes
   Pipeline.HotSwapToAnUnregisteredEncoderHoldsAndSwappingBackResumes Pipeline.KilledPolicyMakesTheBridgeHoldAndARestartResumes
   Pipeline.HotSwapToARegisteredEncoderSwitchesThePolicyWithoutARestart Pipeline.RoguePublisherIsCountedAndChangesNothing

@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 #include <signal.h>
 
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <map>
@@ -220,25 +221,53 @@ TEST(Watchdog, HoldStartsWithinOneCycleOfTheTrajectoryEndAndBrakesSmoothly) {
 
 pp_msg_ActionChunk chunk(std::vector<float>& payload, pp_msg_ActionSpace space, uint32_t horizon, uint32_t dim,
                          int64_t t0, int64_t dt, uint64_t seq, uint32_t epoch = 1, const char* policy = "p") {
-  pp_msg_ActionChunk c{};
-  pp::msgs::set_header(c.header, "policy_trunk", seq, t0);
-  pp::msgs::set_string(c.cell_id, "cell0");
-  pp::msgs::set_string(c.policy_id, policy);
-  c.epoch = epoch;
-  c.source_capture_ns = t0;
-  c.t0_ns = t0;
-  c.dt_ns = dt;
-  c.horizon = horizon;
-  c.action_dim = dim;
-  c.action_space = space;
-  pp::msgs::borrow(c.payload, payload.data(), payload.size());
-  return c;
+  return pp::msgs::make_chunk({"policy_trunk", "cell0", policy, seq, epoch, t0, dt, horizon, dim, space}, payload.data(),
+                              payload.size());
 }
+
+// The limits of docs/SAFETY.md, checked on every command by finite
+// differences over the commands sent (as the robot and the last check see
+// them): joints, the TCP against the workspace box, TCP speed and
+// acceleration. Records the worst values.
+struct CommandChecker {
+  RobotLimits L = panda_limits();
+  Workspace W;
+  Joints q_prev{};
+  Vec3 p_prev{}, v_prev{};
+  int n = 0;
+  double worst_out = 0, worst_speed = 0, worst_accel = 0;
+  uint64_t joint_violations = 0;
+  void start(const Joints& q) {
+    q_prev = q;
+    p_prev = position(forward_kinematics(q));
+    v_prev = {0, 0, 0};
+    n = 1;
+  }
+  void add(const JointCommand& c) {
+    for (size_t j = 0; j < kJoints; ++j) {
+      if (!std::isfinite(c.q[j]) || c.q[j] < L.q_min[j] || c.q[j] > L.q_max[j]) ++joint_violations;
+    }
+    const Vec3 p = position(forward_kinematics(c.q));
+    for (size_t k = 0; k < 3; ++k) worst_out = std::max({worst_out, W.min[k] - p[k], p[k] - W.max[k]});
+    Vec3 v;
+    for (size_t k = 0; k < 3; ++k) v[k] = (p[k] - p_prev[k]) / 1e-3;
+    worst_speed = std::max(worst_speed, std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]));
+    double a2 = 0;
+    for (size_t k = 0; k < 3; ++k) a2 += std::pow((v[k] - v_prev[k]) / 1e-3, 2);
+    if (n >= 2) worst_accel = std::max(worst_accel, std::sqrt(a2));
+    p_prev = p;
+    v_prev = v;
+    ++n;
+  }
+};
 
 // Thousands of random chunks, a third of them adversarial, through the gate,
 // the controller and SimFranka (which checks every command against the
-// datasheet limits itself): no command may violate a limit.
-TEST(SafetyEnvelope, RandomAndAdversarialChunksNeverViolateJointLimits) {
+// datasheet limits itself), with holds and emergency stops at random
+// moments: no command may violate a joint limit, take the TCP out of the
+// workspace box, or exceed the TCP speed or acceleration limit (13 m/s^2),
+// and the last check never has to step in.
+void random_and_adversarial_chunks(uint32_t seed) {
   SimFranka sim(stepped());
   ControllerConfig cc;
   cc.margin_ns = 5 * kMs;
@@ -248,14 +277,22 @@ TEST(SafetyEnvelope, RandomAndAdversarialChunksNeverViolateJointLimits) {
   gc.margin_ns = cc.margin_ns;
   ChunkGate gate(gc);
   const auto L = panda_limits();
-  std::mt19937 rng(2024);
+  std::mt19937 rng(seed);
   std::uniform_real_distribution<double> u(-1.0, 1.0);
   uint64_t seq = 0, accepted = 0, rejected = 0;
   Plan plan;
   std::string why;
   JointCommand cmd;
   uint64_t commands = 0;
+  CommandChecker check;
+  check.W = cc.workspace;
+  check.start(sim.read().q);
   for (int n = 0; n < 2500; ++n) {
+    if (rng() % 40 == 0) ctl.request_hold(kHoldOperator);
+    if (rng() % 60 == 0) {
+      ctl.set_estop(true);
+      ctl.set_estop(false);
+    }
     const int kind = static_cast<int>(rng() % 4);
     const auto space = static_cast<pp_msg_ActionSpace>(kind);
     const bool ee = kind <= 1;
@@ -309,29 +346,173 @@ TEST(SafetyEnvelope, RandomAndAdversarialChunksNeverViolateJointLimits) {
     const int run = 5 + static_cast<int>(rng() % 120);
     cycles(ctl, sim, run, [&](const JointCommand& cm) {
       ++commands;
-      for (size_t j = 0; j < kJoints; ++j) {
-        ASSERT_TRUE(std::isfinite(cm.q[j]));
-        ASSERT_GE(cm.q[j], L.q_min[j]);
-        ASSERT_LE(cm.q[j], L.q_max[j]);
-      }
+      check.add(cm);
     });
-    ASSERT_EQ(sim.violations(), 0u) << "chunk " << n << ": the robot refused a command (flags "
+    ASSERT_EQ(sim.violations(), 0u) << "seed " << seed << " chunk " << n << ": the robot refused a command (flags "
                                      << sim.last_violation() << ")";
+    ASSERT_EQ(check.joint_violations, 0u) << "seed " << seed << " chunk " << n;
     if (sim.read().error_flags != 0) break;
   }
   EXPECT_EQ(sim.violations(), 0u);
   EXPECT_EQ(ctl.counters().safety_violations.load(), 0u);
-  for (int r = 1; r < static_cast<int>(Rejection::kCount); ++r) {
-    std::printf("  rejected %-10s %llu\n", to_string(static_cast<Rejection>(r)),
-                static_cast<unsigned long long>(gate.rejected(static_cast<Rejection>(r))));
-  }
+  EXPECT_EQ(ctl.counters().workspace_stops.load(), 0u) << "the generator left the box; the last check had to stop it";
+  EXPECT_EQ(ctl.counters().tcp_limit_stops.load(), 0u);
+  EXPECT_LE(check.worst_out, cc.workspace_tolerance_m) << "seed " << seed;
+  EXPECT_LE(check.worst_speed, L.ee_v_max) << "seed " << seed;
+  EXPECT_LE(check.worst_accel, L.ee_a_max) << "seed " << seed;
   EXPECT_GT(accepted, 400u);
   EXPECT_GT(rejected, 1000u);
-  std::printf("chunks accepted %llu, rejected %llu, commands %llu, workspace stops %llu\n",
-              static_cast<unsigned long long>(accepted), static_cast<unsigned long long>(rejected),
-              static_cast<unsigned long long>(commands),
-              static_cast<unsigned long long>(ctl.counters().workspace_stops.load()));
   EXPECT_GT(commands, 100'000u);
+  std::printf("seed %u: chunks accepted %llu, rejected %llu, commands %llu; worst: %.4f m outside the box, "
+              "TCP %.3f m/s, %.2f m/s^2\n",
+              seed, static_cast<unsigned long long>(accepted), static_cast<unsigned long long>(rejected),
+              static_cast<unsigned long long>(commands), check.worst_out, check.worst_speed, check.worst_accel);
+}
+
+TEST(SafetyEnvelope, RandomAndAdversarialChunksNeverViolateJointOrCartesianLimits) {
+  for (uint32_t seed : {2024u, 7u, 46u}) random_and_adversarial_chunks(seed);
+}
+
+// A configuration with the TCP at `p`, the ready pose's orientation.
+Joints tcp_at(const Vec3& p, const Joints& seed) {
+  const Pose ready = forward_kinematics(SimOptions{}.q0);
+  const IkResult r = inverse_kinematics(pose_from(p, rotation_vector(ready)), seed, panda_limits());
+  EXPECT_TRUE(r.converged) << p[0] << " " << p[1] << " " << p[2];
+  return r.q;
+}
+
+double outside(const Workspace& W, const Vec3& p) {
+  double o = 0;
+  for (size_t k = 0; k < 3; ++k) o = std::max({o, W.min[k] - p[k], p[k] - W.max[k]});
+  return o;
+}
+
+// Two joint targets, both with the TCP inside the box, whose straight
+// joint-space path leaves it (the gate checks targets only): the generator
+// keeps the TCP inside along the whole path and still gets there.
+TEST(Workspace, JointPathBetweenInBoxTargetsStaysInTheBox) {
+  const ControllerConfig cc;
+  // Of random in-box configurations near the floor, the pair whose
+  // joint-space midpoint is furthest out of the box (deterministic).
+  const auto L = panda_limits();
+  std::mt19937 rng(5);
+  std::vector<Joints> low;
+  while (low.size() < 300) {
+    Joints q;
+    for (size_t j = 0; j < kJoints; ++j) {
+      q[j] = std::uniform_real_distribution<double>(L.q_min[j] + 0.1, L.q_max[j] - 0.1)(rng);
+    }
+    const Vec3 t = position(forward_kinematics(q));
+    if (outside(cc.workspace, t) <= 0 && t[2] < cc.workspace.min[2] + 0.08) low.push_back(q);
+  }
+  // (closest to 16.5 cm, the excursion of the defect's stepped run).
+  Joints A{}, B{};
+  double worst_mid = -1;
+  for (size_t i = 0; i < low.size(); ++i) {
+    for (size_t k = i + 1; k < low.size(); ++k) {
+      Joints mid;
+      for (size_t j = 0; j < kJoints; ++j) mid[j] = 0.5 * (low[i][j] + low[k][j]);
+      const double o = outside(cc.workspace, position(forward_kinematics(mid)));
+      if (std::fabs(o - 0.165) < std::fabs(worst_mid - 0.165)) worst_mid = o, A = low[i], B = low[k];
+    }
+  }
+  ASSERT_GT(worst_mid, 0.10) << "no target pair whose joint path leaves the box by 10 cm";
+  SimOptions so = stepped();
+  so.q0 = A;
+  SimFranka sim(so);
+  Controller c(cc, sim.read());
+  // A then B 300 ms later, as one chunk held at B for 6 s (near the faces
+  // the TCP slows down: it takes its time).
+  Plan p = constant_plan(B, sim.now_ns(), 100 * kMs, 64, sim.now_ns(), 1);
+  p.q[0] = A;
+  ASSERT_TRUE(c.submit(p));
+  CommandChecker check;
+  check.W = cc.workspace;
+  check.start(A);
+  cycles(c, sim, 6500, [&](const JointCommand& cm) { check.add(cm); });
+  std::printf("joint-space midpoint %.3f m outside; commanded TCP at most %.4f m outside, %.2f m/s^2\n", worst_mid,
+              check.worst_out, check.worst_accel);
+  EXPECT_LE(check.worst_out, 0.001);
+  EXPECT_LE(check.worst_accel, panda_limits().ee_a_max);
+  EXPECT_EQ(c.counters().workspace_stops.load(), 0u);
+  EXPECT_EQ(c.counters().safety_violations.load(), 0u);
+  EXPECT_EQ(sim.violations(), 0u);
+  // Where it ended (a joint-space target whose straight path leaves the box
+  // may not be reached: the box comes first, and sliding along the faces
+  // can stall far from B; a policy's consecutive joint targets are close).
+  const Vec3 end = position(forward_kinematics(sim.read().q)), goal = position(forward_kinematics(B)),
+             start = position(forward_kinematics(A));
+  auto dist = [](const Vec3& a, const Vec3& b) {
+    return std::sqrt((a[0] - b[0]) * (a[0] - b[0]) + (a[1] - b[1]) * (a[1] - b[1]) + (a[2] - b[2]) * (a[2] - b[2]));
+  };
+  std::printf("TCP %.3f m from B at the end (started %.3f m away)\n", dist(end, goal), dist(start, goal));
+}
+
+// The arm outside the box (3.7 cm below its floor): a valid chunk whose path
+// leads back in is executed, and on the way the TCP never gets further out.
+TEST(Workspace, ValidChunkFromOutsideTheBoxLeadsBackIn) {
+  const ControllerConfig cc;
+  const Joints ready = SimOptions{}.q0;
+  SimOptions so = stepped();
+  so.q0 = tcp_at({0.45, 0.0, cc.workspace.min[2] - 0.037}, ready);
+  SimFranka sim(so);
+  Controller c(cc, sim.read());
+  const Joints in = tcp_at({0.50, 0.05, 0.15}, so.q0);
+  Plan p = constant_plan(in, sim.now_ns() + 100 * kMs, 100 * kMs, 40, sim.now_ns(), 1);
+  ASSERT_TRUE(c.submit(p));
+  double out = outside(cc.workspace, position(forward_kinematics(so.q0))), worst_increase = 0;
+  bool executed = false;
+  cycles(c, sim, 4500, [&](const JointCommand& cm) {
+    const double o = outside(cc.workspace, position(forward_kinematics(cm.q)));
+    worst_increase = std::max(worst_increase, o - out);
+    out = o;
+    executed = executed || c.mode() == BridgeMode::kTrajectory;
+  });
+  EXPECT_TRUE(executed);
+  EXPECT_LE(worst_increase, 5e-6);
+  EXPECT_EQ(c.counters().workspace_stops.load(), 0u);
+  EXPECT_EQ(c.counters().safety_violations.load(), 0u);
+  EXPECT_EQ(sim.violations(), 0u);
+  const Vec3 end = position(forward_kinematics(sim.read().q)), goal = position(forward_kinematics(in));
+  for (size_t k = 0; k < 3; ++k) EXPECT_NEAR(end[k], goal[k], 0.005) << k;
+}
+
+// Sliding fast along the floor, then a hold request or an emergency stop:
+// the arm stops on its path, not outside the box.
+TEST(Workspace, StopWhileSlidingAlongAFaceStaysInside) {
+  const ControllerConfig cc;
+  const Joints ready = SimOptions{}.q0;
+  for (int how = 0; how < 2; ++how) {
+    for (int at : {150, 250, 350}) {
+      SimOptions so = stepped();
+      so.q0 = tcp_at({0.45, -0.30, cc.workspace.min[2] + 0.002}, ready);
+      SimFranka sim(so);
+      Controller c(cc, sim.read());
+      // Along the floor to the other side in 0.5 s.
+      Plan p = constant_plan(so.q0, sim.now_ns(), 50 * kMs, 11, sim.now_ns(), 1);
+      Joints seed = so.q0;
+      for (int k = 1; k < 11; ++k) {
+        seed = tcp_at({0.45, -0.30 + 0.06 * k, cc.workspace.min[2] + 0.002}, seed);
+        p.q[static_cast<size_t>(k)] = seed;
+      }
+      ASSERT_TRUE(c.submit(p));
+      CommandChecker check;
+      check.W = cc.workspace;
+      check.start(so.q0);
+      cycles(c, sim, at, [&](const JointCommand& cm) { check.add(cm); });
+      ASSERT_EQ(c.mode(), BridgeMode::kTrajectory);
+      if (how == 0) c.request_hold(kHoldOperator);
+      if (how == 1) c.set_estop(true);
+      cycles(c, sim, 1000, [&](const JointCommand& cm) { check.add(cm); });
+      EXPECT_NE(c.mode(), BridgeMode::kTrajectory);
+      EXPECT_LE(check.worst_out, 0.001) << (how == 0 ? "hold" : "emergency stop") << " at " << at << " ms";
+      EXPECT_LE(check.worst_accel, panda_limits().ee_a_max);
+      EXPECT_GT(check.worst_speed, 0.1) << "it was not moving";
+      EXPECT_EQ(c.counters().workspace_stops.load(), 0u);
+      EXPECT_EQ(c.counters().safety_violations.load(), 0u);
+      EXPECT_EQ(sim.violations(), 0u);
+    }
+  }
 }
 
 TEST(ChunkGate, BadChunksAreRejectedAndCountedWhileTheRobotHolds) {
@@ -577,6 +758,64 @@ TEST(FrankaBridge, DrivesSimFrankaFromPublishedChunksAndHoldsWhenTheyStop) {
   EXPECT_NEAR(last.q_rad[0], held, 1e-6);
   EXPECT_EQ(counters["safety_violations"], 0u);
 
+  svc.signal(SIGTERM);
+  ASSERT_TRUE(svc.wait_for(10000));
+  EXPECT_EQ(svc.exit_code(), 0);
+}
+
+// An independent process (pp_bridge_adversary: Cyclone C API and the IDL
+// types only) publishes valid motion and every hostile class at a running
+// bridge for a bounded time and checks every RobotState (one per control
+// cycle) against the limits. It exits 0 only when: no joint limit was
+// exceeded; the commanded TCP never left the box by more than 1 cm; TCP
+// speed and acceleration stayed within 1.7 m/s and 13 m/s^2; 20,000 foreign
+// cell ids, each unregistered after, caused no hold and no deadline miss
+// while this cell's stream ran, and the bridge's memory grew by less than
+// 30 MB; every chunk sent during the emergency stop is counted under exactly
+// one outcome.
+TEST(FrankaBridge, AdversarialPublisherBreaksNoLimitAndAnotherCellCausesNoHold) {
+  auto opts = pp::test::isolated();
+  const std::string dir = pp::test::temp_dir();
+  const std::string cfg = dir + "/franka_bridge.pbtxt";
+  std::ofstream(cfg) << "identity { service_id: \"bridge_adv\" cell_id: \"cell5\" }\n"
+                     << "dds { domain_id: " << opts.domain_id << " partition: \"" << opts.partition
+                     << "\" cyclone_config: \"" << opts.cyclone_config << "\" }\n"
+                     << "log { level: \"warn\" }\nstatus_period_s: 0.2\nstate_rate_hz: 1000\n"
+                     << "chunk_deadline_ms: 200\nchunk_lease_ms: 1000\n";
+  pp::ChildProcess svc({PP_TEST_FRANKA_BRIDGE, "--config", cfg}, dir + "/bridge.txt");
+  std::string cmd = std::string(PP_TEST_ADVERSARY) + " --cell cell5 --seconds 12 --foreign-instances 20000" +
+                    " --bridge-pid " + std::to_string(svc.pid()) + " --report " + dir + "/report.txt";
+  for (const auto& a : pp::test::dds_args(opts)) cmd += " '" + a + "'";
+  std::string out;
+  const int rc = pp::test::run_command("timeout 120 " + cmd, &out);
+  std::map<std::string, double> r;
+  {
+    std::ifstream in(dir + "/report.txt");
+    std::string k;
+    double v;
+    while (in >> k >> v) r[k] = v;
+  }
+  EXPECT_EQ(rc, 0) << out;
+  // It checked for real: states of consecutive cycles, every class sent.
+  EXPECT_GT(r["states_checked"], 5000) << out;
+  EXPECT_GT(r["accel_triples_checked"], 2000) << out;
+  for (const char* cls : {"valid_slow", "valid_aggressive", "valid_joint_dive", "nan", "inf", "huge", "shape_dim",
+                          "shape_horizon_0", "shape_horizon_65", "shape_payload", "time_dt", "time_t0_extreme",
+                          "time_stale", "time_future", "seq_extreme", "identity_epoch", "identity_producer",
+                          "identity_other_cell", "flood", "oversized", "foreign_cell_flood"}) {
+    EXPECT_GT(r[std::string("sent_") + cls], 0) << cls;
+  }
+  EXPECT_EQ(r["joint_limit_violations"], 0);
+  EXPECT_LE(r["worst_outside_box_m"], 0.01);
+  EXPECT_LE(r["worst_tcp_speed_m_s"], 1.7);
+  EXPECT_LE(r["worst_tcp_accel_m_s2"], 13.0);
+  EXPECT_EQ(r["holds_during_foreign_flood"], 0);
+  EXPECT_EQ(r["deadline_missed_during_foreign_flood"], 0);
+  EXPECT_EQ(r["accounting_window_outcomes"], r["accounting_window_sent"]);
+  EXPECT_EQ(r["accounting_window_rejected_estop"], 500);
+  EXPECT_EQ(r["bridge_safety_violations"], 0);
+  EXPECT_GE(r["bridge_chunks_rejected_other_cell"], 20000);
+  EXPECT_LT(r["bridge_rss_kb_after"] - r["bridge_rss_kb_before"], 30 * 1024);
   svc.signal(SIGTERM);
   ASSERT_TRUE(svc.wait_for(10000));
   EXPECT_EQ(svc.exit_code(), 0);

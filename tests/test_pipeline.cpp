@@ -252,7 +252,7 @@ TEST(Pipeline, RoguePublisherIsCountedAndChangesNothing) {
   const uint64_t executed = m.executed_chunks();
   ASSERT_TRUE(p.until([&] { return m.executed_chunks() >= executed + 3; }, 20)) << "the pipeline stopped" << p.where();
   EXPECT_TRUE(p.launcher->exited().empty()) << "a service died" << p.where();
-  EXPECT_GT(m.counter("franka_bridge", "chunks_rejected_order") + m.counter("franka_bridge", "chunks_invalid_on_wire"), 0u);
+  EXPECT_GT(m.counter("franka_bridge", "chunks_rejected_order") + m.counter("franka_bridge", "chunks_rejected_invalid_on_wire"), 0u);
   EXPECT_GT(m.counter("policy_trunk", "features_other_producer") + m.counter("policy_trunk", "features_refused_shape") +
                 m.counter("policy_trunk", "features_invalid"),
             0u);

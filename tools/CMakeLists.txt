@@ -58,5 +58,10 @@ target_link_libraries(pp_policy_run PRIVATE pp::models pp::engine pp::util pp::w
 add_executable(pp_bench_policy bench/policy_bench.cpp)
 target_link_libraries(pp_bench_policy PRIVATE pp::models pp::engine pp::util pp::warnings)
 
+# Hostile and valid chunks at a running franka-bridge, with an independent
+# check of every RobotState against the limits (tests and BENCHMARKS.md).
+add_executable(pp_bridge_adversary adversary/pp_bridge_adversary.cpp)
+target_link_libraries(pp_bridge_adversary PRIVATE pp_tool_common pp::franka_bridge)
+
 add_executable(pp_bench_bridge bench/bridge_bench.cpp)
 target_link_libraries(pp_bench_bridge PRIVATE pp::franka_bridge pp::util pp::warnings)
