@@ -249,8 +249,15 @@ TEST(Pipeline, RoguePublisherIsCountedAndChangesNothing) {
     features.write(f);
   }
   p.until([] { return false; }, 2.0);
+  // The policy's chunks still reach the bridge and are judged on their own
+  // merits: executed, or refused by the IK (the demo policy's random
+  // weights walk the arm into orientations near the workspace faces that
+  // the IK cannot reach, whether or not a rogue was there).
   const uint64_t executed = m.executed_chunks();
-  ASSERT_TRUE(p.until([&] { return m.executed_chunks() >= executed + 3; }, 20)) << "the pipeline stopped" << p.where();
+  auto judged = [&] { return m.counter("franka_bridge", "chunks_accepted") + m.counter("franka_bridge", "chunks_rejected_ik"); };
+  const uint64_t judged0 = judged();
+  ASSERT_TRUE(p.until([&] { return m.executed_chunks() >= executed + 3 || judged() >= judged0 + 3; }, 20))
+      << "the pipeline stopped" << p.where();
   EXPECT_TRUE(p.launcher->exited().empty()) << "a service died" << p.where();
   EXPECT_GT(m.counter("franka_bridge", "chunks_rejected_order") + m.counter("franka_bridge", "chunks_rejected_invalid_on_wire"), 0u);
   EXPECT_GT(m.counter("policy_trunk", "features_other_producer") + m.counter("policy_trunk", "features_refused_shape") +

@@ -181,7 +181,9 @@ Rejection ChunkGate::admit(const pp_msg_ActionChunk& c, const Snapshot& now, int
         const IkResult ik = inverse_kinematics(target, seed, L);
         if (ik.position_error_m > 0.005 || ik.rotation_error_rad > 0.05) {
           return reject(Rejection::kIk, "step " + std::to_string(k) + ": IK left " + std::to_string(ik.position_error_m) +
-                                            " m / " + std::to_string(ik.rotation_error_rad) + " rad");
+                                            " m / " + std::to_string(ik.rotation_error_rad) + " rad of the target at (" +
+                                            std::to_string(target[12]) + ", " + std::to_string(target[13]) + ", " +
+                                            std::to_string(target[14]) + ") m");
         }
         for (size_t j = 0; j < kJoints; ++j) {
           q[j] = std::clamp(ik.q[j], L.q_min[j] + cfg_.position_margin_rad, L.q_max[j] - cfg_.position_margin_rad);

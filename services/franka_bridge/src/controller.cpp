@@ -11,6 +11,19 @@
 
 namespace pp::franka_bridge {
 
+namespace {
+// The largest TCP speeds towards the upper and the lower face of axis k,
+// at position p, from which it still stops at the face with deceleration
+// ab: sqrt(2 ab d), and 0 at or beyond the face.
+struct FaceCaps {
+  double hi, lo;
+};
+FaceCaps face_caps(const Workspace& W, size_t k, double p, double ab) noexcept {
+  const double room_hi = W.max[k] - p, room_lo = p - W.min[k];
+  return {room_hi > 0 ? std::sqrt(2 * ab * room_hi) : 0.0, room_lo > 0 ? std::sqrt(2 * ab * room_lo) : 0.0};
+}
+}  // namespace
+
 const char* to_string(BridgeMode m) noexcept {
   switch (m) {
     case BridgeMode::kIdle: return "idle";
@@ -332,11 +345,9 @@ void Controller::shape_velocity(Joints& v_des, const std::array<double, 42>& J, 
   Vec3 dx{};
   bool any = false;
   for (size_t k = 0; k < 3; ++k) {
-    const double room_hi = W.max[k] - p[k], room_lo = p[k] - W.min[k];
-    const double hi = room_hi > 0 ? std::sqrt(2 * ab * room_hi) : 0.0;
-    const double lo = room_lo > 0 ? std::sqrt(2 * ab * room_lo) : 0.0;
-    if (u[k] > hi) dx[k] = hi - u[k];
-    if (u[k] < -lo) dx[k] = -lo - u[k];
+    const FaceCaps c = face_caps(W, k, p[k], ab);
+    if (u[k] > c.hi) dx[k] = c.hi - u[k];
+    if (u[k] < -c.lo) dx[k] = -c.lo - u[k];
     any = any || dx[k] != 0.0;
   }
   if (!any) return;
@@ -383,12 +394,10 @@ void Controller::limit_tcp(Joints& a, const Joints& a_lo, const Joints& a_hi, co
     // Faces first: the velocity towards each face within its braking curve.
     std::array<bool, 3> face{};
     for (size_t k = 0; k < 3; ++k) {
-      const double v = vn[k] + (want[k] - acc[k]) * dt, p = prev_ee_[k] + v * dt;
-      const double room_hi = W.max[k] - p, room_lo = p - W.min[k];
-      const double hi = room_hi > 0 ? std::sqrt(2 * ab * room_hi) : 0.0;
-      const double lo = room_lo > 0 ? std::sqrt(2 * ab * room_lo) : 0.0;
-      if (v > hi) want[k] += (hi - v) / dt, face[k] = true;
-      if (v < -lo) want[k] += (-lo - v) / dt, face[k] = true;
+      const double v = vn[k] + (want[k] - acc[k]) * dt;
+      const FaceCaps c = face_caps(W, k, prev_ee_[k] + v * dt, ab);
+      if (v > c.hi) want[k] += (c.hi - v) / dt, face[k] = true;
+      if (v < -c.lo) want[k] += (-c.lo - v) / dt, face[k] = true;
     }
     // Then the acceleration cap, taken from the axes without a face to
     // respect (radially from all only when the faces alone exceed it).
@@ -431,6 +440,10 @@ void Controller::limit_tcp(Joints& a, const Joints& a_lo, const Joints& a_hi, co
     }
     if (!clamped && round >= 3) break;
   }
+  fall_back_towards_previous(a, a_lo, a_hi);
+}
+
+void Controller::fall_back_towards_previous(Joints& a, const Joints& a_lo, const Joints& a_hi) const noexcept {
   // Where the projection could not get there within the joint bounds (every
   // joint at an acceleration or jerk bound), the TCP acceleration may still
   // be above the limit. Then the largest step from the previous joint
@@ -438,17 +451,15 @@ void Controller::limit_tcp(Joints& a, const Joints& a_lo, const Joints& a_hi, co
   // unchanged the TCP acceleration moves only through the slow velocity
   // terms) towards `a` that is within the limit and no further out of a
   // face than `a` itself.
+  const double dt = static_cast<double>(cfg_.period_ns) * 1e-9, ab = cfg_.workspace_braking_m_s2;
   auto judge = [&](const Joints& x, double& acc, double& out) {
     const auto vn = tcp_velocity_next(x);
     double n2 = 0;
     out = 0;  // how far the velocity is beyond the faces' braking curves
     for (size_t k = 0; k < 3; ++k) {
       n2 += std::pow((vn[k] - prev_ee_v_[k]) / dt, 2);
-      const double p = prev_ee_[k] + vn[k] * dt;
-      const double room_hi = W.max[k] - p, room_lo = p - W.min[k];
-      const double hi = room_hi > 0 ? std::sqrt(2 * ab * room_hi) : 0.0;
-      const double lo = room_lo > 0 ? std::sqrt(2 * ab * room_lo) : 0.0;
-      out += std::max(0.0, std::max(vn[k] - hi, -lo - vn[k]));
+      const FaceCaps c = face_caps(cfg_.workspace, k, prev_ee_[k] + vn[k] * dt, ab);
+      out += std::max(0.0, std::max(vn[k] - c.hi, -c.lo - vn[k]));
     }
     acc = std::sqrt(n2);
   };
