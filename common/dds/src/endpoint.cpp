@@ -119,10 +119,7 @@ UntypedReader::~UntypedReader() {
 ReaderEvents UntypedReader::events() const {
   ReaderEvents ev;
   dds_requested_deadline_missed_status_t dl{};
-  if (dds_get_requested_deadline_missed_status(entity_.handle(), &dl) == 0) {
-    ev.deadline_missed_total = dl.total_count;
-    ev.deadline_last_instance = dl.last_instance_handle;
-  }
+  if (dds_get_requested_deadline_missed_status(entity_.handle(), &dl) == 0) ev.deadline_missed_total = dl.total_count;
   dds_liveliness_changed_status_t lv{};
   if (dds_get_liveliness_changed_status(entity_.handle(), &lv) == 0) {
     ev.alive_writers = lv.alive_count;
@@ -131,10 +128,6 @@ ReaderEvents UntypedReader::events() const {
     ev.not_alive_change = lv.not_alive_count_change;
     ev.liveliness_last_writer = lv.last_publication_handle;
   }
-  dds_sample_lost_status_t lost{};
-  if (dds_get_sample_lost_status(entity_.handle(), &lost) == 0) ev.samples_lost_total = lost.total_count;
-  dds_sample_rejected_status_t rej{};
-  if (dds_get_sample_rejected_status(entity_.handle(), &rej) == 0) ev.samples_rejected_total = rej.total_count;
   dds_subscription_matched_status_t m{};
   if (dds_get_subscription_matched_status(entity_.handle(), &m) == 0) ev.matched_writers = m.current_count;
   return ev;

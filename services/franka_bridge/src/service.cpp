@@ -188,8 +188,9 @@ struct BridgeService::Impl {
     r.counter("chunks_rejected_other_cell", chunk_reader->counters().filtered);
     r.counter("chunks_rejected_estop", chunks_rejected_estop);
     r.counter("chunks_rejected_handoff_full", chunks_rejected_handoff);
-    // DDS-level events on the chunk reader (not outcomes: a sample over the
-    // resource limits is retried by a reliable writer).
+    // DDS-level events on the chunk reader, not outcomes: samples DDS
+    // reported lost, and samples refused at the resource limits (the
+    // instance limit refuses disposes of foreign keys; see the reader).
     {
       const auto [lost, over] = chunk_reader->samples_lost_rejected();
       r.counter("chunk_samples_lost", lost);

@@ -131,15 +131,12 @@ class Writer : public UntypedWriter {
 /// Events a reader reports through its status condition.
 struct ReaderEvents {
   uint64_t deadline_missed_total = 0;   ///< requested-deadline-missed, cumulative
-  dds_instance_handle_t deadline_last_instance = 0;  ///< the instance that missed it last
   uint32_t alive_writers = 0;           ///< liveliness: writers currently alive
   uint32_t not_alive_writers = 0;       ///< liveliness: writers whose lease expired
   int32_t alive_change = 0;             ///< liveliness: change of alive_writers since the last events()
   int32_t not_alive_change = 0;         ///< liveliness: change of not_alive_writers since the last events()
   dds_instance_handle_t liveliness_last_writer = 0;  ///< publication handle of the last writer that changed
   uint32_t matched_writers = 0;
-  uint64_t samples_lost_total = 0;      ///< SAMPLE_LOST: never reached this reader (gaps), cumulative
-  uint64_t samples_rejected_total = 0;  ///< SAMPLE_REJECTED: over the resource limits, cumulative
 };
 
 /// A content filter of a reader: called by Cyclone on its receive threads
@@ -220,21 +217,12 @@ class Reader : public UntypedReader {
   /// Cyclone allocates only when a sequence outgrows its buffer.
   template <class F>
   size_t take_each(F&& fn) noexcept {
-    return take_each(std::forward<F>(fn), [](const dds_sample_info_t&) {});
-  }
-  /// The same, and `on_state(info)` for each sample without data (an
-  /// instance that was disposed or lost its last writer).
-  template <class F, class G>
-  size_t take_each(F&& fn, G&& on_state) noexcept {
     size_t delivered = 0;
     for (;;) {
       const int n = take();
       if (n <= 0) break;
       for (int i = 0; i < n; ++i) {
-        if (!info(i).valid_data) {
-          on_state(info(i));
-          continue;
-        }
+        if (!info(i).valid_data) continue;
         const T& s = *static_cast<const T*>(sample(i));
         if (TopicTraits<T>::size_bytes(s) > options_.max_sample_bytes) {
           counters_.too_large.fetch_add(1, std::memory_order_relaxed);

@@ -148,7 +148,8 @@ class Controller final : public CycleHandler {
   void limit_tcp(Joints& a, const Joints& a_lo, const Joints& a_hi, const std::array<double, 42>& J) const noexcept;
   /// Where limit_tcp() cannot bring the TCP acceleration under the limit
   /// (every joint at a bound): the largest step from the previous joint
-  /// accelerations towards `a` that is (in place).
+  /// accelerations towards `a` that is within it, no further beyond a
+  /// face's braking curve than `a` (in place).
   void fall_back_towards_previous(Joints& a, const Joints& a_lo, const Joints& a_hi) const noexcept;
   /// TCP velocity of the next command with joint accelerations `a`.
   std::array<double, 3> tcp_velocity_next(const Joints& a) const noexcept;
