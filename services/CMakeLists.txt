@@ -3,3 +3,5 @@
 add_subdirectory(camera_encoder)
 add_subdirectory(policy_trunk)
 add_subdirectory(franka_bridge)
+add_subdirectory(sim_world)       # the simulated cell (MuJoCo); uses pp::opencv from camera_encoder
+add_subdirectory(sim_expert)

@@ -17,6 +17,9 @@ PACKAGES=(
   libeigen3-dev libopenblas-openmp-dev nlohmann-json3-dev
   # camera sources: OpenCV capture (V4L2, files, GStreamer/RTSP) and image codecs
   libopencv-core-dev libopencv-imgproc-dev libopencv-imgcodecs-dev libopencv-videoio-dev
+  # the simulated cell: MuJoCo (C API), offscreen rendering with EGL (Mesa's
+  # surfaceless platform, llvmpipe without a GPU), MP4 through OpenCV's FFmpeg backend
+  libmujoco-dev libegl-dev libopengl-dev libegl-mesa0 libgl1-mesa-dri libopencv-imgcodecs-dev
   # tests
   googletest libgtest-dev
   # the converters of official checkpoints and their test (torch reads .pt files)

@@ -1,0 +1,27 @@
+<!-- The robot cell shared by every task: the Panda on a table (table top
+     at z = 0, the robot base frame is the world frame), lights, and the
+     fixed third-person camera. Tasks include it and add their objects. -->
+<mujoco model="cell">
+  <compiler angle="radian"/>
+  <!-- 1 kHz control; the world integrates two 0.5 ms steps per cycle -->
+  <option timestep="0.0005" integrator="Euler" cone="elliptic" impratio="10"/>
+  <visual>
+    <global offwidth="640" offheight="480"/>
+    <quality shadowsize="1024" offsamples="0"/>
+    <headlight ambient="0.35 0.35 0.35" diffuse="0.5 0.5 0.5" specular="0.1 0.1 0.1"/>
+  </visual>
+  <asset>
+    <texture name="floor" type="2d" builtin="checker" rgb1="0.32 0.34 0.36" rgb2="0.26 0.28 0.30" width="256" height="256"/>
+    <material name="floor" texture="floor" texrepeat="6 6"/>
+    <material name="table" rgba="0.62 0.52 0.40 1"/>
+  </asset>
+  <include file="panda.xml"/>
+  <worldbody>
+    <light pos="0.6 -0.6 1.6" dir="-0.2 0.4 -1" diffuse="0.6 0.6 0.6" castshadow="true"/>
+    <light pos="0.6 0.8 1.4" dir="0 -0.5 -1" diffuse="0.3 0.3 0.3" castshadow="false"/>
+    <geom name="floor" type="plane" pos="0 0 -0.75" size="3 3 0.1" material="floor" contype="1" conaffinity="3"/>
+    <geom name="table" type="box" pos="0.45 0 -0.02" size="0.65 0.6 0.02" material="table" contype="1" conaffinity="3"
+          friction="0.8 0.01 0.001"/>
+    <camera name="front" pos="1.15 0 0.70" xyaxes="0 1 0 -0.638 0 0.770" fovy="50"/>
+  </worldbody>
+</mujoco>
