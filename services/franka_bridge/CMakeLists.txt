@@ -6,7 +6,7 @@ add_subdirectory(config)   # pp::franka_bridge_config: schema of deploy/franka_b
 set(PP_LIBFRANKA AUTO CACHE STRING "Build the libfranka robot backend: AUTO, ON or OFF")
 find_package(Eigen3 REQUIRED NO_MODULE)
 add_library(pp_franka_bridge STATIC src/kinematics.cpp src/controller.cpp src/sim_franka.cpp src/chunk_gate.cpp
-  src/service.cpp)
+  src/sim_world_backend.cpp src/service.cpp)
 add_library(pp::franka_bridge ALIAS pp_franka_bridge)
 target_include_directories(pp_franka_bridge PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(pp_franka_bridge PUBLIC pp::franka_bridge_config pp::service pp::dds pp::msgs pp::log pp::util

@@ -15,6 +15,7 @@
 #include "pp/franka_bridge/controller.hpp"
 #include "pp/franka_bridge/kinematics.hpp"
 #include "pp/franka_bridge/sim_franka.hpp"
+#include "pp/franka_bridge/sim_world_backend.hpp"
 #include "pp/log/log.hpp"
 #include "pp/msgs/sample.hpp"
 #include "pp/msgs/types.hpp"
@@ -75,10 +76,11 @@ std::string make_realtime(const config::RealTime& rt) {
 
 struct BridgeService::Impl {
   config::FrankaBridgeConfig cfg;
+  // The participant outlives the backend (SIM_WORLD's endpoints are its).
+  std::unique_ptr<dds::Participant> participant;
   std::unique_ptr<RobotBackend> backend;
   std::unique_ptr<Controller> controller;
   std::unique_ptr<ChunkGate> gate;
-  std::unique_ptr<dds::Participant> participant;
   std::unique_ptr<dds::Reader<pp_msg_ActionChunk>> chunk_reader;
   std::unique_ptr<dds::Reader<pp_msg_EmergencyStop>> estop_reader;
   std::unique_ptr<dds::Writer<pp_msg_RobotState>> state_writer;
@@ -114,7 +116,7 @@ struct BridgeService::Impl {
   // Chunks of other cells never get here: the reader's content filter drops
   // them inside DDS (counted as chunks_rejected_other_cell).
   void on_chunk(const pp_msg_ActionChunk& c, const dds_sample_info_t& info) {
-    const int64_t now = wall_ns();
+    const int64_t now = backend->clock_ns();
     rate_chunks.tick(mono_ns());
     if (estop_engaged) {
       ++chunks_rejected_estop;
@@ -133,6 +135,7 @@ struct BridgeService::Impl {
       return;
     }
     ++chunks_accepted;
+    backend->on_chunk_accepted(c.source_capture_ns);
     producer = info.publication_handle;
     lat_chunk_age.record(now - c.source_capture_ns);  // accepted: a bounded age
   }
@@ -246,11 +249,16 @@ BridgeService::BridgeService(const config::FrankaBridgeConfig& cfg) : impl_(std:
     }
   }
   const int64_t period = static_cast<int64_t>(std::llround(1e9 / cfg.control_rate_hz()));
+  m.participant = std::make_unique<dds::Participant>(service::participant_options(cfg.identity(), cfg.dds()));
+  const dds::EndpointOptions eo = service::endpoint_options(cfg.dds());
   if (cfg.backend() == config::FrankaBridgeConfig::SIM) {
     SimOptions so;
     so.period_ns = period;
     so.realtime = true;
     m.backend = std::make_unique<SimFranka>(so);
+  } else if (cfg.backend() == config::FrankaBridgeConfig::SIM_WORLD) {
+    m.backend = std::make_unique<SimWorldBackend>(*m.participant, cfg.identity().cell_id(), cfg.identity().service_id(),
+                                                  eo, period, cfg.sim_world_wait_ms());
   } else {
 #ifdef PP_HAVE_LIBFRANKA
     if (cfg.robot_ip().empty()) throw ConfigError("robot_ip: required with backend LIBFRANKA");
@@ -283,8 +291,6 @@ BridgeService::BridgeService(const config::FrankaBridgeConfig& cfg) : impl_(std:
   gc.workspace = cc.workspace;
   m.gate = std::make_unique<ChunkGate>(gc);
 
-  m.participant = std::make_unique<dds::Participant>(service::participant_options(cfg.identity(), cfg.dds()));
-  const dds::EndpointOptions eo = service::endpoint_options(cfg.dds());
   dds::QosSpec cq = service::qos(cfg.dds(), "chunks");
   // The watchdog's deadline and lease on the chunk stream (a dds.qos
   // override for "chunks" wins).

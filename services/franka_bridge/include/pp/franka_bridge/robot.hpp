@@ -13,6 +13,8 @@
 #include <array>
 #include <cstdint>
 
+#include "pp/util/time.hpp"
+
 namespace pp::franka_bridge {
 
 constexpr int kJoints = 7;
@@ -76,6 +78,13 @@ class RobotBackend {
   virtual bool recovers_itself() const noexcept { return false; }
   /// Control period.
   virtual int64_t period_ns() const noexcept = 0;
+  /// "Now" in the time chunk steps are scheduled in: CLOCK_REALTIME for a
+  /// real robot; a simulated cell's clock (the stamp of its newest state)
+  /// for one in simulated time. The chunk checks use it.
+  virtual int64_t clock_ns() const noexcept { return wall_ns(); }
+  /// A chunk computed from the observation captured at `source_capture_ns`
+  /// was accepted (a simulated cell in simulated time waits for this).
+  virtual void on_chunk_accepted(int64_t /*source_capture_ns*/) noexcept {}
 };
 
 }  // namespace pp::franka_bridge
