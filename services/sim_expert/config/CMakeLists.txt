@@ -1,0 +1,2 @@
+pp_add_config_proto(pp_sim_expert_config sim_expert.proto)
+add_library(pp::sim_expert_config ALIAS pp_sim_expert_config)
