@@ -10,6 +10,7 @@
 #include "pp/log/log.hpp"
 #include "pp/models/policy.hpp"
 #include "pp/msgs/sample.hpp"
+#include "pp/msgs/sim_types.hpp"
 #include "pp/msgs/tensor.hpp"
 #include "pp/msgs/types.hpp"
 #include "pp/policy_trunk/window.hpp"
@@ -59,6 +60,10 @@ struct PolicyService::Impl {
   std::unique_ptr<dds::Reader<pp_msg_PatchFeatures>> features_reader;
   std::unique_ptr<dds::Reader<pp_msg_RobotState>> state_reader;
   std::unique_ptr<dds::Reader<pp_msg_Goal>> goal_reader;
+  std::unique_ptr<dds::Reader<pp_msg_SimClock>> clock_reader;
+  std::unique_ptr<dds::Reader<pp_msg_EpisodeEvent>> episode_reader;
+  int64_t sim_now_ns = 0;  // use_sim_time: the newest SimClock
+  uint64_t sim_episode = 0;
   std::unique_ptr<dds::Writer<pp_msg_ActionChunk>> chunk_writer;
   std::unique_ptr<dds::Writer<pp_msg_ServiceStatus>> status_writer;
   std::unique_ptr<dds::GuardCondition> stop_guard;
@@ -146,8 +151,19 @@ struct PolicyService::Impl {
     spdlog::info("new episode ({}): epoch {}", why, epoch);
   }
 
+  // "now": the wall clock, or a simulated cell's (use_sim_time; the wall
+  // clock until its first SimClock).
+  int64_t clock_now() const { return cfg.use_sim_time() && sim_now_ns != 0 ? sim_now_ns : wall_ns(); }
+
+  void on_episode(const pp_msg_EpisodeEvent& e) {
+    if (cfg.identity().cell_id() != e.cell_id || e.kind != pp_msg_EPISODE_EVENT_START || e.episode_id == sim_episode) return;
+    sim_episode = e.episode_id;
+    for (auto& sl : slots) sl.window->reset();
+    reset_episode("episode start");
+  }
+
   void on_features(const pp_msg_PatchFeatures& s) {
-    const int64_t now = wall_ns();
+    const int64_t now = clock_now();
     rate_in.tick(mono_ns(), s.payload._length);
     int64_t oldest = s.capture_ns._buffer[0];
     for (uint32_t v = 1; v < s.capture_ns._length; ++v) oldest = std::min(oldest, s.capture_ns._buffer[v]);
@@ -472,6 +488,14 @@ PolicyService::PolicyService(const config::PolicyTrunkConfig& cfg) : impl_(std::
                                                                           service::qos(cfg.dds(), "features"), eo);
   m.state_reader = std::make_unique<dds::Reader<pp_msg_RobotState>>(*m.participant, service::qos(cfg.dds(), "state"), eo);
   m.goal_reader = std::make_unique<dds::Reader<pp_msg_Goal>>(*m.participant, service::qos(cfg.dds(), "commands"), eo);
+  if (cfg.use_sim_time()) {
+    m.clock_reader = std::make_unique<dds::Reader<pp_msg_SimClock>>(*m.participant, service::qos(cfg.dds(), "features"), eo);
+  }
+  if (cfg.reset_on_episode()) {
+    dds::QosSpec eq = service::qos(cfg.dds(), "commands");
+    eq.depth = 64;
+    m.episode_reader = std::make_unique<dds::Reader<pp_msg_EpisodeEvent>>(*m.participant, eq, eo);
+  }
   dds::QosSpec cq = service::qos(cfg.dds(), "chunks");
   bool chunk_override = false;
   for (const auto& o : cfg.dds().qos()) chunk_override = chunk_override || o.profile() == "chunks";
@@ -511,6 +535,18 @@ int PolicyService::run() {
   ws.on_data(*m.goal_reader, [&] {
     m.goal_reader->take_each([&](const pp_msg_Goal& g, const dds_sample_info_t&) { m.on_goal(g); });
   });
+  if (m.clock_reader) {
+    ws.on_data(*m.clock_reader, [&] {
+      m.clock_reader->take_each([&](const pp_msg_SimClock& c, const dds_sample_info_t&) {
+        m.sim_now_ns = std::max(m.sim_now_ns, c.now_ns);
+      });
+    });
+  }
+  if (m.episode_reader) {
+    ws.on_data(*m.episode_reader, [&] {
+      m.episode_reader->take_each([&](const pp_msg_EpisodeEvent& e, const dds_sample_info_t&) { m.on_episode(e); });
+    });
+  }
   ws.on_guard(*m.stop_guard, [&] { m.stop_guard->reset(); });
   const int64_t status_period = static_cast<int64_t>(m.cfg.status_period_s() * 1e9);
   int64_t next_status = mono_ns() + status_period;
