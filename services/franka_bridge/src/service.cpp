@@ -116,6 +116,13 @@ struct BridgeService::Impl {
   // Chunks of other cells never get here: the reader's content filter drops
   // them inside DDS (counted as chunks_rejected_other_cell).
   void on_chunk(const pp_msg_ActionChunk& c, const dds_sample_info_t& info) {
+    // Whatever the outcome, the backend hears of it after it is final (a
+    // simulated cell in simulated time waits for the decision).
+    struct Decided {
+      RobotBackend& b;
+      int64_t capture;
+      ~Decided() { b.on_chunk_decided(capture); }
+    } decided{*backend, c.source_capture_ns};
     const int64_t now = backend->clock_ns();
     rate_chunks.tick(mono_ns());
     if (estop_engaged) {
@@ -135,7 +142,6 @@ struct BridgeService::Impl {
       return;
     }
     ++chunks_accepted;
-    backend->on_chunk_accepted(c.source_capture_ns);
     producer = info.publication_handle;
     lat_chunk_age.record(now - c.source_capture_ns);  // accepted: a bounded age
   }

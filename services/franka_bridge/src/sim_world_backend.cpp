@@ -149,7 +149,7 @@ int64_t SimWorldBackend::clock_ns() const noexcept {
   return c != 0 ? c : wall_ns();
 }
 
-void SimWorldBackend::on_chunk_accepted(int64_t source_capture_ns) noexcept {
+void SimWorldBackend::on_chunk_decided(int64_t source_capture_ns) noexcept {
   Impl& m = *impl_;
   int64_t prev = m.chunk_capture.load(std::memory_order_relaxed);
   while (source_capture_ns > prev && !m.chunk_capture.compare_exchange_weak(prev, source_capture_ns)) {

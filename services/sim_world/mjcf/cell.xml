@@ -22,6 +22,6 @@
     <geom name="floor" type="plane" pos="0 0 -0.75" size="3 3 0.1" material="floor" contype="1" conaffinity="3"/>
     <geom name="table" type="box" pos="0.45 0 -0.02" size="0.65 0.6 0.02" material="table" contype="1" conaffinity="3"
           friction="0.8 0.01 0.001"/>
-    <camera name="front" pos="1.15 0 0.70" xyaxes="0 1 0 -0.638 0 0.770" fovy="50"/>
+    <camera name="front" pos="1.30 0 0.75" xyaxes="0 1 0 -0.466 0 0.885" fovy="55"/>
   </worldbody>
 </mujoco>

@@ -72,14 +72,14 @@ struct WorldService::Impl {
   bool cmd_recover = false;
   uint64_t cmd_cycle = 0;       // newest cycle the bridge answered
   uint64_t applied_cycle = 0;   // the command cycle physics last stepped with
-  int64_t chunk_capture = 0;    // newest chunk the bridge accepted (its source capture)
+  int64_t chunk_capture = 0;    // newest chunk the bridge decided on (its source capture)
   uint64_t cycle = 0;           // control cycles since start (the clock)
   int64_t epoch_ns = 0;
   uint64_t seq_state = 0, seq_frame = 0, seq_world = 0, seq_clock = 0, seq_episode = 0, seq_info = 0;
   // episodes
   uint64_t episode_id = 0, next_seed = 0, episodes_done = 0, successes = 0;
   int64_t episode_start_ns = 0, success_since_ns = -1;
-  bool pending_reset = false, pending_stop = false;
+  bool pending_reset = false, pending_stop = false, consumers_seen = false;
   uint64_t reset_seed = 0;
   std::string reset_task;
   // counters
@@ -347,6 +347,29 @@ struct WorldService::Impl {
     episode_w->write(e);
   }
 
+  // Simulated time: an observation nobody receives would never be answered.
+  // Before the first one, wait (the world is idle meanwhile) until a
+  // consumer of observations is matched, a reader of the camera frames (the
+  // camera-encoder) or of the world state (a privileged producer), then give
+  // its side 200 ms to match back.
+  bool consumers_ready() {
+    if (consumers_seen) return true;
+    int64_t next_note = mono_ns() + 5 * kNsPerS;
+    while (frame_w->matched_readers() == 0 && world_w->matched_readers() == 0) {
+      if (stop) return false;
+      ws->dispatch(50 * kNsPerMs);
+      maybe_status();
+      if (mono_ns() > next_note) {
+        spdlog::info("waiting for a reader of pp/camera_frame or pp/sim/world_state before the first observation");
+        next_note = mono_ns() + 30 * kNsPerS;
+      }
+    }
+    const int64_t until = mono_ns() + 200 * kNsPerMs;
+    while (mono_ns() < until && !stop) ws->dispatch(until - mono_ns());
+    consumers_seen = true;
+    return !stop;
+  }
+
   // Runs one episode to its end; returns false when the service must stop.
   bool run_episode(uint64_t seed) {
     ++episode_id;
@@ -404,6 +427,7 @@ struct WorldService::Impl {
           reason = "robot stopped: " + world->fault();
           break;
         }
+        if (simulated() && cfg.wait_for_chunks() && !consumers_ready()) return false;
         observe(ts);
         if (simulated() && cfg.wait_for_chunks()) {
           const Wait w = wait([&] { return chunk_capture >= now; }, static_cast<int64_t>(cfg.chunk_wait_timeout_ms() * 1e6),
@@ -411,7 +435,7 @@ struct WorldService::Impl {
           if (w == Wait::kStopped) return false;
           if (w == Wait::kTimeout) {
             ++chunk_timeouts;
-            reason = "no chunk computed from the observation at cycle " + std::to_string(cycle) + " was accepted within " +
+            reason = "no chunk computed from the observation at cycle " + std::to_string(cycle) + " reached the bridge within " +
                      std::to_string(static_cast<int>(cfg.chunk_wait_timeout_ms())) + " ms";
             problem(reason);
             break;

@@ -83,8 +83,9 @@ class RobotBackend {
   /// for one in simulated time. The chunk checks use it.
   virtual int64_t clock_ns() const noexcept { return wall_ns(); }
   /// A chunk computed from the observation captured at `source_capture_ns`
-  /// was accepted (a simulated cell in simulated time waits for this).
-  virtual void on_chunk_accepted(int64_t /*source_capture_ns*/) noexcept {}
+  /// was decided on: accepted (its plan is queued for the next cycle) or
+  /// refused. A simulated cell in simulated time waits for this.
+  virtual void on_chunk_decided(int64_t /*source_capture_ns*/) noexcept {}
 };
 
 }  // namespace pp::franka_bridge

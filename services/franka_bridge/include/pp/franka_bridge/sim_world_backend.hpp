@@ -6,9 +6,9 @@
 /// backend calls the controller with it (its stamp is "now": the
 /// simulation's clock in simulated time) and answers with the
 /// SimJointCommand of that cycle. A state sent again (the world re-sends
-/// when an answer was lost) gets the same answer again. Accepted chunks are
-/// acknowledged to the world (chunk_capture_ns), which in simulated time
-/// waits for them.
+/// when an answer was lost) gets the same answer again. Chunks the bridge
+/// decided on (accepted or refused) are acknowledged to the world
+/// (chunk_capture_ns), which in simulated time waits for them.
 
 #include <memory>
 #include <string>
@@ -35,7 +35,7 @@ class SimWorldBackend final : public RobotBackend {
   void stop() noexcept override;
   int64_t period_ns() const noexcept override { return period_ns_; }
   int64_t clock_ns() const noexcept override;
-  void on_chunk_accepted(int64_t source_capture_ns) noexcept override;
+  void on_chunk_decided(int64_t source_capture_ns) noexcept override;
 
  private:
   struct Impl;

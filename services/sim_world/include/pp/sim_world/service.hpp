@@ -15,7 +15,8 @@
 ///
 /// Time: SIMULATED steps in lockstep with the bridge (every cycle waits for
 /// its command) and, after each observation, waits until the bridge has
-/// accepted a chunk computed from it, so a run depends on the seed only.
+/// decided on (accepted or refused) a chunk computed from it, so a run
+/// depends on the seed only.
 /// REALTIME steps at wall-clock pace with whatever command arrived last.
 /// Waits are bounded (wall clock): a silent bridge or producer ends the
 /// episode with a reason; the world never blocks another process.

@@ -41,9 +41,9 @@ inline constexpr Joints kTorqueLimits{87, 87, 87, 87, 12, 12, 12};
 /// The "ready" pose.
 inline constexpr Joints kReadyPose{0.0, -0.785398163, 0.0, -2.35619449, 0.0, 1.57079633, 0.785398163};
 
-/// ROBOT_ERROR_* bits of the simulated robot (idl/patch_policy.idl) plus
-/// the world's own: the arm is being reset between episodes.
-inline constexpr uint64_t kErrorReset = 1ull << 7;
+/// ROBOT_ERROR_RESET of idl/patch_policy.idl: the arm is being reset
+/// between episodes.
+inline constexpr uint64_t kErrorReset = 128;
 
 struct WorldOptions {
   std::string mjcf_dir;          ///< folder with <task>.xml, cell.xml, panda.xml
