@@ -67,6 +67,36 @@ TEST(Demo, LoopbackDemoRunsThePipelineEndToEnd) {
   EXPECT_TRUE(std::filesystem::exists(dir + "/loopback.deploy.pbtxt"));
 }
 
+TEST(Demo, WorldModeRunsTheExpertInTheSimulatedCellAndPrintsSuccess) {
+  auto opts = pp::test::isolated();
+  const std::string dir = pp::test::temp_dir();
+  std::vector<std::string> argv = {PP_TEST_DEMO, "--world", "push_cube", "--episodes", "2", "--seed", "10",
+                                   "--run-dir", dir, "--video", dir + "/rollout.mp4"};
+  for (auto& a : pp::test::dds_args(opts)) argv.push_back(a);
+  std::string out;
+  ASSERT_EQ(pp::test::run_command(join_args(argv), &out), 0) << out;
+  EXPECT_NE(out.find("seed 10"), std::string::npos) << out;
+  EXPECT_NE(out.find("seed 11"), std::string::npos) << out;
+  EXPECT_NE(out.find("success: 2/2 episodes of push_cube"), std::string::npos) << out;
+  EXPECT_GT(std::filesystem::file_size(dir + "/rollout.mp4"), 10000u);
+}
+
+TEST(Demo, WorldModeRunsCameraEncoderAndPolicyOnTheRenderedViews) {
+  auto opts = pp::test::isolated();
+  const std::string dir = pp::test::temp_dir();
+  // 1 simulated second: 10 observations, each rendered (front, wrist),
+  // encoded and answered with a chunk the bridge decided on.
+  std::vector<std::string> argv = {PP_TEST_DEMO, "--world", "stack", "--producer", "policy", "--episodes", "1",
+                                   "--episode-s", "1", "--encoder-model", golden("dinov2_tiny_reg4"), "--run-dir", dir};
+  for (auto& a : pp::test::dds_args(opts)) argv.push_back(a);
+  std::string out;
+  ASSERT_EQ(pp::test::run_command(join_args(argv), &out), 0) << out;
+  EXPECT_NE(out.find("RANDOM WEIGHTS"), std::string::npos) << out;
+  EXPECT_NE(out.find("failure  1.0 s: timeout after 1 s"), std::string::npos)
+      << "every observation was answered, so the episode ran to its limit:\n" << out;
+  EXPECT_NE(out.find("success: 0/1 episodes of stack"), std::string::npos) << out;
+}
+
 struct Pipeline {
   std::string dir;
   pp::config::Deployment dep;

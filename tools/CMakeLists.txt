@@ -17,11 +17,14 @@ target_link_libraries(pp_launcher PUBLIC pp_deployment_config pp_tool_common pp:
 target_compile_definitions(pp_launcher PRIVATE
   PP_BIN_CAMERA_ENCODER="$<TARGET_FILE:pp_camera_encoder_main>"
   PP_BIN_POLICY_TRUNK="$<TARGET_FILE:pp_policy_trunk_main>"
-  PP_BIN_FRANKA_BRIDGE="$<TARGET_FILE:pp_franka_bridge_main>")
+  PP_BIN_FRANKA_BRIDGE="$<TARGET_FILE:pp_franka_bridge_main>"
+  PP_BIN_SIM_WORLD="$<TARGET_FILE:pp_sim_world_main>"
+  PP_BIN_SIM_EXPERT="$<TARGET_FILE:pp_sim_expert_main>")
 
 add_executable(pp_launch launch/pp_launch.cpp)
 target_link_libraries(pp_launch PRIVATE pp_launcher)
-add_dependencies(pp_launch pp_camera_encoder_main pp_policy_trunk_main pp_franka_bridge_main)
+add_dependencies(pp_launch pp_camera_encoder_main pp_policy_trunk_main pp_franka_bridge_main pp_sim_world_main
+  pp_sim_expert_main)
 
 # Demo models (random weights in dinov2-small's format, a policy for them),
 # written at build time.
@@ -37,7 +40,8 @@ add_custom_target(pp_demo_models ALL DEPENDS ${PP_DEMO_MODELS_DIR}/vqbet-demo/mo
 add_executable(pp_loopback_demo demo/loopback_demo.cpp)
 target_link_libraries(pp_loopback_demo PRIVATE pp_launcher)
 target_compile_definitions(pp_loopback_demo PRIVATE PP_DEMO_MODELS_DIR="${PP_DEMO_MODELS_DIR}")
-add_dependencies(pp_loopback_demo pp_camera_encoder_main pp_policy_trunk_main pp_franka_bridge_main pp_demo_models)
+add_dependencies(pp_loopback_demo pp_camera_encoder_main pp_policy_trunk_main pp_franka_bridge_main pp_demo_models
+  pp_sim_world_main pp_sim_expert_main)
 
 add_executable(pp_dds_bench bench/dds_bench.cpp)
 target_link_libraries(pp_dds_bench PRIVATE pp_tool_common)
@@ -65,3 +69,9 @@ target_link_libraries(pp_bridge_adversary PRIVATE pp_tool_common pp::franka_brid
 
 add_executable(pp_bench_bridge bench/bridge_bench.cpp)
 target_link_libraries(pp_bench_bridge PRIVATE pp::franka_bridge pp::util pp::warnings)
+
+# The simulated cell: pictures of its views, and its benchmark.
+add_executable(pp_sim_render sim/pp_sim_render.cpp)
+target_link_libraries(pp_sim_render PRIVATE pp::sim_world pp::opencv pp::util pp::warnings)
+add_executable(pp_bench_world bench/world_bench.cpp)
+target_link_libraries(pp_bench_world PRIVATE pp::sim_world pp::util pp::warnings)

@@ -10,6 +10,17 @@
 //   pp_loopback_demo [--duration-s 20] [--encoder-model HF_DIR] [--policy-checkpoint DIR]
 //                    [--views 1] [--rate-hz 5] [--run-dir DIR] [--domain N] [--partition P]
 //
+// With --world TASK (push_cube, pick_place, stack) the camera is the
+// simulated cell instead (pp_sim_world: MuJoCo physics, rendered front and
+// wrist views) and the franka-bridge drives its arm (backend SIM_WORLD);
+// chunks come from the scripted expert (--producer expert, the default) or
+// from camera-encoder + policy-trunk on the rendered views (--producer
+// policy). It runs --episodes N (default 5) from --seed S and prints each
+// episode's result and the success rate (--episode-s caps an episode's
+// simulated seconds). --time realtime runs the world at
+// wall-clock pace (default: simulated time, deterministic). --video FILE
+// writes the front view as MP4.
+//
 // --duration-s 0 runs until Ctrl-C. Without --encoder-model the demo models
 // built with the project are used: RANDOM weights in the real shapes (they
 // exercise every part of the system; the robot's motion is meaningless).
@@ -33,11 +44,151 @@
 #include "pp/config/config.hpp"
 #include "pp/log/log.hpp"
 #include "pp/util/args.hpp"
+#include "pp/msgs/sim_types.hpp"
 #include "pp/util/process.hpp"
 
 namespace {
 
 pp::tools::Shutdown g_shutdown;
+
+void write_file(const std::string& path, const std::string& text) {
+  std::ofstream f(path);
+  if (!f) throw pp::Error(path + ": cannot write");
+  f << text;
+}
+
+// The simulated cell: pp_sim_world + pp_franka_bridge (SIM_WORLD) + the
+// expert or camera-encoder and policy-trunk; episodes are counted from the
+// world's EpisodeEvents.
+int run_world(const pp::Args& args, const std::string& run_dir) {
+  const std::string task = args.get("world", "");
+  const std::string producer = args.get("producer", "expert");
+  if (producer != "expert" && producer != "policy") {
+    throw pp::ConfigError("--producer: expected expert or policy, got '" + producer + "'");
+  }
+  const std::string time = args.get("time", "simulated");
+  if (time != "simulated" && time != "realtime") throw pp::ConfigError("--time: expected simulated or realtime, got '" + time + "'");
+  const long long episodes = args.get_int("episodes", 5);
+  if (episodes < 1) throw pp::ConfigError("--episodes: expected >= 1");
+  const bool policy = producer == "policy";
+  const std::string video = args.has("video") ? std::filesystem::absolute(args.get("video")).string() : "";
+  const pp::dds::ParticipantOptions dds = pp::tools::dds_options(args, "pp_loopback_demo");
+  const std::string partition = args.has("partition") ? dds.partition : "world-" + std::to_string(getpid());
+  const std::string log = "log { level: \"warn\" }\n";
+  std::string cams;
+  if (policy || !video.empty()) cams += "cameras { name: \"front\" width: 224 height: 224 }\n";
+  if (policy) cams += "cameras { name: \"wrist\" width: 224 height: 224 }\n";
+  write_file(run_dir + "/sim_world.pbtxt",
+             "identity { service_id: \"sim_world\" cell_id: \"cell0\" }\nlog { level: \"info\" }\ntask: \"" + task +
+                 "\"\ntime: " + (time == "simulated" ? "SIMULATED" : "REALTIME") + "\nepisodes: " + std::to_string(episodes) +
+                 "\nfirst_seed: " + std::to_string(args.get_int("seed", 0)) + "\n" +
+                 (args.has("episode-s") ? "max_episode_s: " + std::to_string(args.get_double("episode-s", 0)) + "\n" : "") + cams +
+                 (video.empty() ? "" : "video_path: \"" + video + "\"\n"));
+  write_file(run_dir + "/franka_bridge.pbtxt",
+             "identity { service_id: \"franka_bridge\" cell_id: \"cell0\" }\n" + log +
+                 "backend: SIM_WORLD\nmode: RECEDING_HORIZON\nreceding_steps: 2\nmax_chunk_age_ms: 300\n"
+                 "chunk_deadline_ms: " + std::string(policy ? "60000" : "2000") + "\nchunk_lease_ms: 3000\n"
+                 "workspace { x_min_m: 0.25 x_max_m: 0.75 y_min_m: -0.35 y_max_m: 0.35 z_min_m: 0.01 z_max_m: 0.70 }\n"
+                 "status_period_s: 0.5\n");
+  std::string services = "services { name: \"sim_world\" kind: SIM_WORLD config: \"sim_world.pbtxt\" }\n"
+                         "services { name: \"franka_bridge\" kind: FRANKA_BRIDGE config: \"franka_bridge.pbtxt\" }\n";
+  std::string encoder_id;
+  if (policy) {
+    std::string encoder = args.get("encoder-model", "");
+    std::string ckpt = args.get("policy-checkpoint", "");
+    if (encoder.empty()) {
+      encoder = std::string(PP_DEMO_MODELS_DIR) + "/dinov2-small-demo";
+      if (!std::filesystem::exists(encoder + "/model.safetensors")) encoder = pp::launch::write_demo_encoder(run_dir);
+    }
+    encoder = std::filesystem::absolute(encoder).string();
+    if (ckpt.empty()) ckpt = pp::launch::write_demo_policy(run_dir, encoder, 2, 224, 224, 2, "vqbet-world-demo");
+    ckpt = std::filesystem::absolute(ckpt).string();
+    encoder_id = std::filesystem::path(encoder).filename().string();
+    std::printf("  policy %s on encoder %s%s\n", ckpt.c_str(), encoder_id.c_str(),
+                args.has("policy-checkpoint") ? "" : " (RANDOM WEIGHTS: the demo policy cannot solve the task)");
+    write_file(run_dir + "/camera_encoder.pbtxt",
+               "identity { service_id: \"camera_encoder\" cell_id: \"cell0\" }\n" + log +
+                   "cameras { id: \"cell0/front\" kind: DDS width: 224 height: 224 }\n"
+                   "cameras { id: \"cell0/wrist\" kind: DDS width: 224 height: 224 }\n"
+                   "encoder { model_dir: \"" + encoder + "\" threads: 1 }\nstatus_period_s: 0.5\n");
+    write_file(run_dir + "/policy_trunk.pbtxt",
+               "identity { service_id: \"policy_trunk\" cell_id: \"cell0\" }\n" + log +
+                   "policies { encoder_id: \"" + encoder_id + "\" checkpoint_dir: \"" + ckpt +
+                   "\" }\nthreads: 1\nargmax: true\nmax_feature_age_ms: 2000\nmax_state_age_ms: 2000\n"
+                   "chunk_deadline_ms: 60000\nchunk_lease_ms: 3000\nstatus_period_s: 0.5\n" +
+                   (time == "simulated" ? "use_sim_time: true\n" : ""));
+    services += "services { name: \"policy_trunk\" kind: POLICY_TRUNK config: \"policy_trunk.pbtxt\" }\n"
+                "services { name: \"camera_encoder\" kind: CAMERA_ENCODER config: \"camera_encoder.pbtxt\" }\n";
+  } else {
+    write_file(run_dir + "/sim_expert.pbtxt",
+               "identity { service_id: \"sim_expert\" cell_id: \"cell0\" }\n" + log + "chunk_lease_ms: 3000\n");
+    services += "services { name: \"sim_expert\" kind: SIM_EXPERT config: \"sim_expert.pbtxt\" }\n";
+  }
+  std::string dep = "name: \"sim-cell\"\ndomain_id: " + std::to_string(dds.domain_id) + "\npartition: \"" + partition + "\"\n";
+  if (!dds.cyclone_config.empty()) dep += "cyclone_config: \"" + dds.cyclone_config + "\"\n";
+  const std::string deployment = run_dir + "/sim_cell.deploy.pbtxt";
+  write_file(deployment, dep + services);
+  pp::config::Deployment d;
+  pp::config::load(deployment, {}, d);
+
+  pp::ShutdownSignal signals([](int) { g_shutdown.request(); });
+  pp::launch::Launcher launcher(d, deployment, "localhost", run_dir, pp::launch::built_binaries());
+  pp::dds::Participant participant(launcher.dds_options("pp_loopback_demo"));
+  pp::dds::QosSpec eq = pp::dds::profile("commands");
+  eq.depth = 64;
+  pp::dds::Reader<pp_msg_EpisodeEvent> events(participant, eq);
+  pp::dds::WaitSet ws(participant);
+  pp::dds::GuardCondition guard(participant);
+  pp::tools::Shutdown::Attach attach(g_shutdown, guard);
+  ws.on_guard(guard, [&] { guard.reset(); });
+  long long ended = 0, successes = 0;
+  double sim_s = 0;
+  ws.on_data(events, [&] {
+    events.take_each([&](const pp_msg_EpisodeEvent& e, const dds_sample_info_t&) {
+      if (e.kind != pp_msg_EPISODE_EVENT_END) return;
+      ++ended;
+      successes += e.success ? 1 : 0;
+      const double s = static_cast<double>(e.end_ns - e.start_ns) * 1e-9;
+      sim_s += s;
+      std::printf("  episode %llu  %-10s seed %-4llu %s  %.1f s%s%s\n", static_cast<unsigned long long>(e.episode_id), e.task,
+                  static_cast<unsigned long long>(e.seed), e.success ? "SUCCESS" : "failure", s, e.success ? "" : ": ",
+                  e.success ? "" : e.reason);
+      std::fflush(stdout);
+    });
+  });
+  std::printf("simulated cell: %s, %s time, chunks from %s; %lld episode%s; configs and logs: %s\n", task.c_str(),
+              time.c_str(), policy ? "camera-encoder + policy-trunk (rendered front and wrist views)" : "the scripted expert",
+              episodes, episodes == 1 ? "" : "s", run_dir.c_str());
+  std::fflush(stdout);
+  const int64_t t0 = pp::mono_ns();
+  const double limit_s = args.get_double("duration-s", 0);
+  launcher.start();
+  bool crashed = false;
+  while (!g_shutdown.requested() && ended < episodes) {
+    ws.dispatch(200 * pp::kNsPerMs);
+    if (limit_s > 0 && static_cast<double>(pp::mono_ns() - t0) * 1e-9 > limit_s) break;
+    for (const auto& n : launcher.exited()) {
+      if (n != "sim_world") crashed = true;
+    }
+    if (crashed) break;
+    if (ended < episodes) {
+      const auto gone = launcher.exited();
+      if (std::find(gone.begin(), gone.end(), "sim_world") != gone.end()) {
+        ws.dispatch(500 * pp::kNsPerMs);  // its last events
+        break;
+      }
+    }
+  }
+  const double wall = static_cast<double>(pp::mono_ns() - t0) * 1e-9;
+  const auto codes = launcher.stop();
+  bool clean = true;
+  for (const auto& [name, code] : codes) clean = clean && code == 0;
+  std::printf("success: %lld/%lld episodes of %s (%.0f%%), %.1f simulated s in %.1f wall s%s\n", successes, ended,
+              task.c_str(), ended > 0 ? 100.0 * static_cast<double>(successes) / static_cast<double>(ended) : 0.0, sim_s,
+              wall, video.empty() ? "" : ("; video " + video).c_str());
+  if (crashed || !clean) std::fprintf(stderr, "a service failed; logs in %s\n", run_dir.c_str());
+  return !crashed && clean && ended == episodes ? 0 : 1;
+}
 
 }  // namespace
 
@@ -45,13 +196,16 @@ int main(int argc, char** argv) {
   try {
     pp::Args args(argc, argv,
                   {"duration-s", "encoder-model", "policy-checkpoint", "views", "rate-hz", "run-dir", "domain",
-                   "partition", "cyclone"},
+                   "partition", "cyclone", "world", "producer", "time", "episodes", "seed", "video", "episode-s"},
                   {"help", "quiet", "real-robot-policy"});
     if (args.has("help")) {
       std::printf(
           "usage: pp_loopback_demo [--duration-s 20] [--encoder-model HF_DIR] [--policy-checkpoint DIR] [--views 1]\n"
           "                        [--rate-hz 5] [--run-dir DIR] [--real-robot-policy] [--quiet]\n"
-          "  --real-robot-policy   a random policy in the paper's real-robot trunk/head shapes (else a light one)\n%s",
+          "  --real-robot-policy   a random policy in the paper's real-robot trunk/head shapes (else a light one)\n"
+          "       pp_loopback_demo --world push_cube|pick_place|stack [--producer expert|policy] [--episodes 5]\n"
+          "                        [--seed 0] [--time simulated|realtime] [--video FILE.mp4] [--episode-s S] [--run-dir DIR]\n"
+          "  --world TASK          the simulated cell (MuJoCo) instead of the synthetic camera; prints task success\n%s",
           pp::tools::kDdsFlagsHelp);
       return 0;
     }
@@ -62,6 +216,7 @@ int main(int argc, char** argv) {
     const double rate = args.get_double("rate-hz", 5.0);
     const std::string run_dir = args.get("run-dir", "/tmp/pp-demo-" + std::to_string(getpid()));
     std::filesystem::create_directories(run_dir);
+    if (args.has("world")) return run_world(args, run_dir);
 
     // Models: the ones built with the project, or the given ones; a policy
     // matching a given encoder is generated when none is given.

@@ -13,11 +13,15 @@ const std::string& Binaries::of(config::DeployedService::Kind k) const {
     case config::DeployedService::CAMERA_ENCODER: return camera_encoder;
     case config::DeployedService::POLICY_TRUNK: return policy_trunk;
     case config::DeployedService::FRANKA_BRIDGE: return franka_bridge;
+    case config::DeployedService::SIM_WORLD: return sim_world;
+    case config::DeployedService::SIM_EXPERT: return sim_expert;
   }
   return camera_encoder;
 }
 
-Binaries built_binaries() { return {PP_BIN_CAMERA_ENCODER, PP_BIN_POLICY_TRUNK, PP_BIN_FRANKA_BRIDGE}; }
+Binaries built_binaries() {
+  return {PP_BIN_CAMERA_ENCODER, PP_BIN_POLICY_TRUNK, PP_BIN_FRANKA_BRIDGE, PP_BIN_SIM_WORLD, PP_BIN_SIM_EXPERT};
+}
 
 Launcher::Launcher(const config::Deployment& d, const std::string& file, const std::string& host,
                    const std::string& run_dir, const Binaries& b)

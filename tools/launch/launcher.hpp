@@ -15,9 +15,9 @@
 
 namespace pp::launch {
 
-/// Paths of the three service programs.
+/// Paths of the service programs.
 struct Binaries {
-  std::string camera_encoder, policy_trunk, franka_bridge;
+  std::string camera_encoder, policy_trunk, franka_bridge, sim_world, sim_expert;
   const std::string& of(config::DeployedService::Kind k) const;
 };
 /// The programs built next to this one (compile-time paths).
