@@ -193,6 +193,32 @@ TEST(SimWorld, BadInputGivesClearErrors) {
   EXPECT_EQ(w.state().error_flags, 0u);
 }
 
+TEST(SimWorld, PhysicsBlowUpIsAReflexWithAReason) {
+  // A model whose gravity is absurd: MuJoCo's state diverges, it resets it
+  // and warns; the world stops the arm and says what happened.
+  const std::string dir = pp::test::temp_dir();
+  for (const char* f : {"panda.xml", "cell.xml", "push_cube.xml"}) {
+    std::filesystem::copy_file(std::string(pp::sim_world::default_mjcf_dir()) + "/" + f, dir + "/" + f);
+  }
+  std::ifstream in(dir + "/cell.xml");
+  std::stringstream text;
+  text << in.rdbuf();
+  std::string cell = text.str();
+  const std::string opt = "<option timestep=";
+  ASSERT_NE(cell.find(opt), std::string::npos);
+  cell.replace(cell.find(opt), opt.size(), "<option gravity=\"0 0 -1e12\" timestep=");
+  std::ofstream(dir + "/cell.xml") << cell;
+  WorldOptions o = options("push_cube");
+  o.mjcf_dir = dir;
+  World w(o);
+  const ArmCommand c = hold_of(w);
+  for (int k = 0; k < 500 && w.fault().empty(); ++k) w.step(c);
+  EXPECT_GE(w.blowups(), 1u);
+  EXPECT_NE(w.state().error_flags & 32u, 0u) << "ROBOT_ERROR_REFLEX";
+  EXPECT_NE(w.fault().find("physics blow-up"), std::string::npos) << w.fault();
+  for (double q : w.state().q) EXPECT_TRUE(std::isfinite(q));
+}
+
 TEST(SimWorld, RendersEveryViewWithIntrinsicsAndPose) {
   World w(options("stack"));
   pp::sim_world::Renderer r(w, {{"front", 96, 64}, {"wrist", 64, 64}});
