@@ -5,6 +5,7 @@
 #include <cmath>
 
 #include "pp/util/error.hpp"
+#include "pp/util/rng.hpp"
 
 namespace pp::sim_expert {
 
@@ -17,21 +18,6 @@ constexpr double kOpen = 0.08, kClosed = 0.0;
 
 double norm2(double x, double y) { return std::hypot(x, y); }
 
-// SplitMix64 normal numbers (the same everywhere).
-struct Rng {
-  uint64_t s;
-  uint64_t next() {
-    uint64_t z = (s += 0x9E3779B97F4A7C15ull);
-    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-    return z ^ (z >> 31);
-  }
-  double uniform() { return static_cast<double>(next() >> 11) * (1.0 / 9007199254740992.0); }
-  double normal() {
-    const double u1 = std::max(uniform(), 1e-300), u2 = uniform();
-    return std::sqrt(-2 * std::log(u1)) * std::cos(2 * M_PI * u2);
-  }
-};
 
 // A cube's yaw folded into [-pi/4, pi/4] (its faces repeat every 90 deg).
 double fold_yaw(double yaw) {
@@ -58,9 +44,9 @@ struct Expert::Impl {
   int64_t prev_t0 = 0;
   std::vector<Vec3> prev_path;
   std::vector<Vec3> prev_noise;
-  double yaw_cmd = 0, grip_cmd = kOpen;
+  double yaw_cmd = 0;
   Vec3 noise{};
-  Rng rng{1};
+  SplitMix64 rng{1};
   std::vector<Action> out;
 
   void enter(int p, int64_t now) {
@@ -210,8 +196,7 @@ const std::vector<Action>& Expert::plan(const Observation& ob) {
     m.prev_path.clear();
     m.prev_noise.clear();
     m.noise = {};
-    m.rng.s = m.o.noise_seed * 0x2545F4914F6CDD1Dull ^ (ob.seed + 1) * 0x9E3779B97F4A7C15ull;
-    m.grip_cmd = ob.gripper_width_m;
+    m.rng = SplitMix64(m.o.noise_seed * 0x2545F4914F6CDD1Dull ^ (ob.seed + 1) * 0x9E3779B97F4A7C15ull);
     m.yaw_cmd = 0;
   }
   Goal g;
@@ -258,7 +243,6 @@ const std::vector<Action>& Expert::plan(const Observation& ob) {
     act[6] = static_cast<float>(g.grip);
   }
   m.yaw_cmd += dyaw;
-  m.grip_cmd = g.grip;
   m.prev_t0 = ob.stamp_ns;
   m.noise = m.prev_noise[std::min<size_t>(1, m.prev_noise.size() - 1)];
   return m.out;

@@ -32,11 +32,6 @@ int id_of(const mjModel* m, mjtObj type, const char* name, const std::string& fi
 
 }  // namespace
 
-double Rng::normal() noexcept {
-  const double u1 = std::max(uniform(0, 1), 1e-300), u2 = uniform(0, 1);
-  return std::sqrt(-2 * std::log(u1)) * std::cos(2 * M_PI * u2);
-}
-
 std::vector<std::string> World::tasks() { return {"push_cube", "pick_place", "stack"}; }
 
 World::World(const WorldOptions& o) : opt_(o) {

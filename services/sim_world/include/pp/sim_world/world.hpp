@@ -25,6 +25,8 @@
 #include <string>
 #include <vector>
 
+#include "pp/util/rng.hpp"
+
 struct mjModel_;
 struct mjData_;
 
@@ -168,24 +170,11 @@ class Task {
   static std::unique_ptr<Task> make(const std::string& name, const mjModel_* m);
 };
 
-/// Deterministic uniform numbers from a seed (SplitMix64), the same on
-/// every platform (std::uniform_real_distribution is not).
-class Rng {
+/// The seeded numbers of resets: SplitMix64 with the seed spread over its
+/// state.
+class Rng : public SplitMix64 {
  public:
-  explicit Rng(uint64_t seed) : s_(seed * 0x9E3779B97F4A7C15ull + 0x632BE59BD9B4E019ull) {}
-  uint64_t next() noexcept {
-    uint64_t z = (s_ += 0x9E3779B97F4A7C15ull);
-    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-    return z ^ (z >> 31);
-  }
-  double uniform(double lo, double hi) noexcept {
-    return lo + (hi - lo) * (static_cast<double>(next() >> 11) * (1.0 / 9007199254740992.0));
-  }
-  double normal() noexcept;
-
- private:
-  uint64_t s_;
+  explicit Rng(uint64_t seed) : SplitMix64(seed * 0x9E3779B97F4A7C15ull + 0x632BE59BD9B4E019ull) {}
 };
 
 }  // namespace pp::sim_world
