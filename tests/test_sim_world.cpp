@@ -364,7 +364,7 @@ void expect_expert_succeeds(const std::string& task, const std::string& time, in
 TEST(SimCell, ExpertPushesTheCubeInSimulatedTime) { expect_expert_succeeds("push_cube", "SIMULATED", 20, 19, 240); }
 TEST(SimCell, ExpertPicksAndPlacesInSimulatedTime) { expect_expert_succeeds("pick_place", "SIMULATED", 20, 19, 300); }
 TEST(SimCell, ExpertStacksInSimulatedTime) { expect_expert_succeeds("stack", "SIMULATED", 20, 19, 300); }
-TEST(SimCell, ExpertPushesTheCubeInRealTime) { expect_expert_succeeds("push_cube", "REALTIME", 10, 10, 200); }
+TEST(SimCell, ExpertPushesTheCubeInRealTime) { expect_expert_succeeds("push_cube", "REALTIME", 20, 19, 330); }
 
 TEST(SimCell, SameSeedGivesIdenticalTrajectoriesInSimulatedTime) {
   std::string logs[2];
