@@ -14,6 +14,9 @@ namespace {
 constexpr double kHalf = 0.025;       // cube half size
 constexpr double kGraspDz = 0.005;    // TCP above the cube's centre when grasping
 constexpr double kHigh = 0.14;        // carrying height of the TCP
+// Pushing height of the TCP: the fingertips (2.16 cm below it) 8 mm above
+// the table, so they push the cube's lower half and never drag on the table.
+constexpr double kPushZ = kHalf + 0.005;
 constexpr double kOpen = 0.08, kClosed = 0.0;
 
 double norm2(double x, double y) { return std::hypot(x, y); }
@@ -86,9 +89,9 @@ struct Expert::Impl {
         break;
       case 1:  // down behind it
         phase_name = "push: descend";
-        g.p = {c[0] - ux * (back + 0.02), c[1] - uy * (back + 0.02), kHalf};
+        g.p = {c[0] - ux * (back + 0.02), c[1] - uy * (back + 0.02), kPushZ};
         g.precise = true;
-        if (ob.tcp[2] < kHalf + 0.008) enter(2, now);
+        if (ob.tcp[2] < kPushZ + 0.006) enter(2, now);
         break;
       case 2: {  // push along the line to the target, leading the cube
         phase_name = "push: push";
@@ -100,7 +103,7 @@ struct Expert::Impl {
           enter(3, now);  // lost the cube: lift and approach again
         }
         const double lead = std::min(d, 0.03);
-        g.p = {c[0] - ux * (back - lead), c[1] - uy * (back - lead), kHalf};
+        g.p = {c[0] - ux * (back - lead), c[1] - uy * (back - lead), kPushZ};
         g.precise = true;
         break;
       }
@@ -118,7 +121,15 @@ struct Expert::Impl {
     const double cube_yaw = fold_yaw(ob.objects.at(0).second);
     const Vec3& t = ob.targets.at(0);  // platform top / cube_b top
     const double place_yaw = stack ? fold_yaw(ob.objects.at(1).second) : yaw_cmd;
-    const Vec3 place{t[0], t[1], t[2] + kHalf + kGraspDz + 0.004};
+    // Where the TCP must go so that the cube (held off-centre after a
+    // slipping grasp) lands on the target: correct by the cube's measured
+    // offset in the hand while it is held.
+    double off_x = 0, off_y = 0;
+    if (phase == 4 || phase == 5) {
+      off_x = std::clamp(c[0] - ob.tcp[0], -0.02, 0.02);
+      off_y = std::clamp(c[1] - ob.tcp[1], -0.02, 0.02);
+    }
+    const Vec3 place{t[0] - off_x, t[1] - off_y, t[2] + kHalf + kGraspDz + 0.004};
     const int64_t now = ob.stamp_ns;
     const double dist_cube = std::sqrt((c[0] - ob.tcp[0]) * (c[0] - ob.tcp[0]) + (c[1] - ob.tcp[1]) * (c[1] - ob.tcp[1]) +
                                        (c[2] - ob.tcp[2]) * (c[2] - ob.tcp[2]));

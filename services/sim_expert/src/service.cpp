@@ -68,6 +68,9 @@ struct ExpertService::Impl {
       last_phase = expert->phase();
       spdlog::debug("episode {}: {}", w.episode_id, last_phase);
     }
+    spdlog::trace("episode {} t {:.2f}: tcp {:.4f} {:.4f} {:.4f} gripper {:.4f}, first step {:.4f} {:.4f} {:.4f}", w.episode_id,
+                  static_cast<double>(w.cycle) * 1e-3, ob.tcp[0], ob.tcp[1], ob.tcp[2], ob.gripper_width_m, (*plan)[1][0],
+                  (*plan)[1][1], (*plan)[1][2]);
     payload.resize(plan->size() * 7);
     for (size_t k = 0; k < plan->size(); ++k) std::memcpy(&payload[k * 7], (*plan)[k].data(), 7 * sizeof(float));
     msgs::ChunkFields f;

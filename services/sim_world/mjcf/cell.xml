@@ -20,7 +20,11 @@
     <light pos="0.6 -0.6 1.6" dir="-0.2 0.4 -1" diffuse="0.6 0.6 0.6" castshadow="true"/>
     <light pos="0.6 0.8 1.4" dir="0 -0.5 -1" diffuse="0.3 0.3 0.3" castshadow="false"/>
     <geom name="floor" type="plane" pos="0 0 -0.75" size="3 3 0.1" material="floor" contype="1" conaffinity="3"/>
-    <geom name="table" type="box" pos="0.45 0 -0.02" size="0.65 0.6 0.02" material="table" contype="1" conaffinity="3"
+    <!-- The table: a box to look at; its top collides as a plane (MuJoCo
+         2.2's box-box collider launches cubes resting on a large box at some
+         yaws; plane-box contacts are robust). Objects never leave the top. -->
+    <geom name="table" type="box" pos="0.45 0 -0.02" size="0.65 0.6 0.02" material="table" contype="0" conaffinity="0"/>
+    <geom name="table_top" type="plane" pos="0.45 0 0" size="0.65 0.6 0.01" rgba="0 0 0 0" contype="1" conaffinity="3"
           friction="0.8 0.01 0.001"/>
     <camera name="front" pos="1.30 0 0.75" xyaxes="0 1 0 -0.466 0 0.885" fovy="55"/>
   </worldbody>
