@@ -28,6 +28,16 @@ dds::QosSpec qos(const config::DdsConfig& d, const std::string& name) {
   return q;
 }
 
+dds::QosSpec qos(const config::DdsConfig& d, const std::string& name, double deadline_ms, double lease_ms) {
+  dds::QosSpec q = qos(d, name);
+  for (const auto& o : d.qos()) {
+    if (o.profile() == name) return q;
+  }
+  q.deadline_ns = static_cast<int64_t>(deadline_ms * 1e6);
+  q.lease_ns = static_cast<int64_t>(lease_ms * 1e6);
+  return q;
+}
+
 dds::EndpointOptions endpoint_options(const config::DdsConfig& d) {
   dds::EndpointOptions eo;
   eo.max_sample_bytes = d.max_sample_bytes();

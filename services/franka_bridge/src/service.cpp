@@ -297,15 +297,9 @@ BridgeService::BridgeService(const config::FrankaBridgeConfig& cfg) : impl_(std:
   gc.workspace = cc.workspace;
   m.gate = std::make_unique<ChunkGate>(gc);
 
-  dds::QosSpec cq = service::qos(cfg.dds(), "chunks");
   // The watchdog's deadline and lease on the chunk stream (a dds.qos
   // override for "chunks" wins).
-  bool has_override = false;
-  for (const auto& o : cfg.dds().qos()) has_override = has_override || o.profile() == "chunks";
-  if (!has_override) {
-    cq.deadline_ns = static_cast<int64_t>(cfg.chunk_deadline_ms() * 1e6);
-    cq.lease_ns = static_cast<int64_t>(cfg.chunk_lease_ms() * 1e6);
-  }
+  dds::QosSpec cq = service::qos(cfg.dds(), "chunks", cfg.chunk_deadline_ms(), cfg.chunk_lease_ms());
   // Per-cell isolation and bounded memory: a content filter keeps other
   // cells' chunks out of the reader (no instance, no deadline, no history of
   // theirs), and resource limits bound what the reader may hold whatever

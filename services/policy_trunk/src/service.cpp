@@ -496,13 +496,7 @@ PolicyService::PolicyService(const config::PolicyTrunkConfig& cfg) : impl_(std::
     eq.depth = 64;
     m.episode_reader = std::make_unique<dds::Reader<pp_msg_EpisodeEvent>>(*m.participant, eq, eo);
   }
-  dds::QosSpec cq = service::qos(cfg.dds(), "chunks");
-  bool chunk_override = false;
-  for (const auto& o : cfg.dds().qos()) chunk_override = chunk_override || o.profile() == "chunks";
-  if (!chunk_override) {
-    cq.deadline_ns = static_cast<int64_t>(cfg.chunk_deadline_ms() * 1e6);
-    cq.lease_ns = static_cast<int64_t>(cfg.chunk_lease_ms() * 1e6);
-  }
+  const dds::QosSpec cq = service::qos(cfg.dds(), "chunks", cfg.chunk_deadline_ms(), cfg.chunk_lease_ms());
   m.chunk_writer = std::make_unique<dds::Writer<pp_msg_ActionChunk>>(*m.participant, cq, eo);
   m.status_writer = std::make_unique<dds::Writer<pp_msg_ServiceStatus>>(*m.participant);
   m.stop_guard = std::make_unique<dds::GuardCondition>(*m.participant);

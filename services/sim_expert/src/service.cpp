@@ -107,13 +107,7 @@ ExpertService::ExpertService(const config::SimExpertConfig& cfg) : impl_(std::ma
   m.world_r = std::make_unique<dds::Reader<pp_msg_SimWorldState>>(
       *m.participant, service::qos(cfg.dds(), "features"), eo,
       [cell](const pp_msg_SimWorldState& w) { return std::strncmp(w.cell_id, cell.c_str(), sizeof(w.cell_id)) == 0; });
-  dds::QosSpec cq = service::qos(cfg.dds(), "chunks");
-  bool has_override = false;
-  for (const auto& q : cfg.dds().qos()) has_override = has_override || q.profile() == "chunks";
-  if (!has_override) {
-    cq.deadline_ns = static_cast<int64_t>(cfg.chunk_deadline_ms() * 1e6);
-    cq.lease_ns = static_cast<int64_t>(cfg.chunk_lease_ms() * 1e6);
-  }
+  const dds::QosSpec cq = service::qos(cfg.dds(), "chunks", cfg.chunk_deadline_ms(), cfg.chunk_lease_ms());
   m.chunk_w = std::make_unique<dds::Writer<pp_msg_ActionChunk>>(*m.participant, cq, eo);
   m.status_w = std::make_unique<dds::Writer<pp_msg_ServiceStatus>>(*m.participant);
   m.stop_guard = std::make_unique<dds::GuardCondition>(*m.participant);

@@ -24,6 +24,10 @@ dds::ParticipantOptions participant_options(const config::ServiceIdentity& ident
 /// The named QoS profile with the overrides of `dds.qos` for it applied.
 /// Throws pp::ConfigError when an override names an unknown profile.
 dds::QosSpec qos(const config::DdsConfig& dds, const std::string& profile);
+/// The same with a service's own deadline and liveliness lease (its
+/// chunk_deadline_ms / chunk_lease_ms) unless `dds.qos` overrides the
+/// profile, which then wins whole.
+dds::QosSpec qos(const config::DdsConfig& dds, const std::string& profile, double deadline_ms, double lease_ms);
 
 /// Endpoint options: the config's max_sample_bytes.
 dds::EndpointOptions endpoint_options(const config::DdsConfig& dds);
