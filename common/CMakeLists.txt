@@ -9,3 +9,4 @@ add_subdirectory(engine)   # pp::engine  tensors, safetensors, config.json, resa
 add_subdirectory(models)   # pp::models  model definitions (DINOv2 family, the policy)
 add_subdirectory(vision)   # pp::vision  image preprocessing (resize, crop, normalise)
 add_subdirectory(service)  # pp::service DDS set-up from a service config, ServiceStatus reports
+add_subdirectory(h5)       # pp::h5      RAII over the HDF5 C API (datasets of demonstrations, features files)

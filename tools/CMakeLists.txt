@@ -1,4 +1,5 @@
 # Command-line tools: ppctl, the loopback demo, the DDS benchmark.
+find_package(nlohmann_json REQUIRED)
 add_library(pp_tool_common INTERFACE)
 target_compile_definitions(pp_tool_common INTERFACE
   PP_DEFAULT_CYCLONE_CONFIG="${PP_SOURCE_DIR}/deploy/dds/loopback.xml")
@@ -39,9 +40,10 @@ add_custom_target(pp_demo_models ALL DEPENDS ${PP_DEMO_MODELS_DIR}/vqbet-demo/mo
 
 add_executable(pp_loopback_demo demo/loopback_demo.cpp)
 target_link_libraries(pp_loopback_demo PRIVATE pp_launcher)
-target_compile_definitions(pp_loopback_demo PRIVATE PP_DEMO_MODELS_DIR="${PP_DEMO_MODELS_DIR}")
+target_compile_definitions(pp_loopback_demo PRIVATE PP_DEMO_MODELS_DIR="${PP_DEMO_MODELS_DIR}"
+  PP_BIN_RECORD="$<TARGET_FILE:pp_record>")
 add_dependencies(pp_loopback_demo pp_camera_encoder_main pp_policy_trunk_main pp_franka_bridge_main pp_demo_models
-  pp_sim_world_main pp_sim_expert_main)
+  pp_sim_world_main pp_sim_expert_main pp_record)
 
 add_executable(pp_dds_bench bench/dds_bench.cpp)
 target_link_libraries(pp_dds_bench PRIVATE pp_tool_common)
@@ -54,7 +56,11 @@ add_executable(pp_bench_preprocess bench/preprocess_bench.cpp)
 target_link_libraries(pp_bench_preprocess PRIVATE pp::vision pp::engine pp::util pp::warnings)
 
 add_executable(pp_encode encode/pp_encode.cpp)
-target_link_libraries(pp_encode PRIVATE pp::models pp::vision pp::engine pp::opencv pp::util pp::warnings)
+target_link_libraries(pp_encode PRIVATE pp::models pp::vision pp::engine pp::opencv pp::h5 pp::util nlohmann_json::nlohmann_json pp::warnings)
+
+# Demonstrations into HDF5 datasets (docs/DATASETS.md).
+add_executable(pp_record record/pp_record.cpp)
+target_link_libraries(pp_record PRIVATE pp_tool_common pp::recorder)
 
 add_executable(pp_policy_run policy/pp_policy_run.cpp)
 target_link_libraries(pp_policy_run PRIVATE pp::models pp::engine pp::util pp::warnings)

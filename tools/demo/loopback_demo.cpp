@@ -19,7 +19,8 @@
 // episode's result and the success rate (--episode-s caps an episode's
 // simulated seconds). --time realtime runs the world at
 // wall-clock pace (default: simulated time, deterministic). --video FILE
-// writes the front view as MP4.
+// writes the front view as MP4. --record DIR also runs pp_record: the
+// episodes become demonstrations in DIR (docs/DATASETS.md, docs/TRAINING.md).
 //
 // --duration-s 0 runs until Ctrl-C. Without --encoder-model the demo models
 // built with the project are used: RANDOM weights in the real shapes (they
@@ -29,6 +30,8 @@
 // and every service stopped cleanly.
 
 #include <unistd.h>
+
+#include <csignal>
 
 #include <cstdio>
 #include <filesystem>
@@ -75,21 +78,24 @@ int run_world(const pp::Args& args, const std::string& run_dir) {
   const pp::dds::ParticipantOptions dds = pp::tools::dds_options(args, "pp_loopback_demo");
   const std::string partition = args.has("partition") ? dds.partition : "world-" + std::to_string(getpid());
   const std::string log = "log { level: \"warn\" }\n";
+  const std::string record = args.has("record") ? std::filesystem::absolute(args.get("record")).string() : "";
   std::string cams;
-  if (policy || !video.empty()) cams += "cameras { name: \"front\" width: 224 height: 224 }\n";
-  if (policy) cams += "cameras { name: \"wrist\" width: 224 height: 224 }\n";
+  if (policy || !video.empty() || !record.empty()) cams += "cameras { name: \"front\" width: 224 height: 224 }\n";
+  if (policy || !record.empty()) cams += "cameras { name: \"wrist\" width: 224 height: 224 }\n";
+  const int frame_readers = (policy ? 1 : 0) + (record.empty() ? 0 : 1);
   write_file(run_dir + "/sim_world.pbtxt",
              "identity { service_id: \"sim_world\" cell_id: \"cell0\" }\nlog { level: \"info\" }\ntask: \"" + task +
                  "\"\ntime: " + (time == "simulated" ? "SIMULATED" : "REALTIME") + "\nepisodes: " + std::to_string(episodes) +
                  "\nfirst_seed: " + std::to_string(args.get_int("seed", 0)) + "\n" +
                  (args.has("episode-s") ? "max_episode_s: " + std::to_string(args.get_double("episode-s", 0)) + "\n" : "") + cams +
+                 "min_frame_readers: " + std::to_string(frame_readers) + "\n" +
                  (video.empty() ? "" : "video_path: \"" + video + "\"\n"));
   write_file(run_dir + "/franka_bridge.pbtxt",
              "identity { service_id: \"franka_bridge\" cell_id: \"cell0\" }\n" + log +
                  "backend: SIM_WORLD\nmode: RECEDING_HORIZON\nreceding_steps: 2\nmax_chunk_age_ms: 300\n"
                  "chunk_deadline_ms: " + std::string(policy ? "60000" : "2000") + "\nchunk_lease_ms: 3000\n"
                  "workspace { x_min_m: 0.25 x_max_m: 0.75 y_min_m: -0.35 y_max_m: 0.35 z_min_m: 0.01 z_max_m: 0.70 }\n"
-                 "status_period_s: 0.5\n");
+                 "status_period_s: 0.5\n" + (record.empty() ? "" : "state_rate_hz: 1000\n"));
   std::string services = "services { name: \"sim_world\" kind: SIM_WORLD config: \"sim_world.pbtxt\" }\n"
                          "services { name: \"franka_bridge\" kind: FRANKA_BRIDGE config: \"franka_bridge.pbtxt\" }\n";
   std::string encoder_id;
@@ -162,6 +168,18 @@ int run_world(const pp::Args& args, const std::string& run_dir) {
   std::fflush(stdout);
   const int64_t t0 = pp::mono_ns();
   const double limit_s = args.get_double("duration-s", 0);
+  // The recorder first: the world waits for its frame reader before the first observation.
+  std::unique_ptr<pp::ChildProcess> recorder;
+  if (!record.empty()) {
+    const pp::dds::ParticipantOptions ro = launcher.dds_options("pp_record");
+    std::vector<std::string> argv = {PP_BIN_RECORD, "--out", record, "--cameras", "front,wrist", "--cell", "cell0",
+                                     "--episodes", std::to_string(episodes), "--no-progress",
+                                     "--domain", std::to_string(ro.domain_id), "--partition", ro.partition};
+    if (!ro.cyclone_config.empty()) argv.insert(argv.end(), {"--cyclone", ro.cyclone_config});
+    recorder = std::make_unique<pp::ChildProcess>(argv, run_dir + "/pp_record.log");
+    std::printf("  recording into %s (log %s/pp_record.log)\n", record.c_str(), run_dir.c_str());
+    std::fflush(stdout);
+  }
   launcher.start();
   bool crashed = false;
   while (!g_shutdown.requested() && ended < episodes) {
@@ -180,8 +198,25 @@ int run_world(const pp::Args& args, const std::string& run_dir) {
     }
   }
   const double wall = static_cast<double>(pp::mono_ns() - t0) * 1e-9;
-  const auto codes = launcher.stop();
   bool clean = true;
+  if (recorder) {
+    // It ends by itself after the last episode (its END event and frames).
+    if (!recorder->wait_for(15000)) {
+      recorder->signal(SIGINT);
+      recorder->wait_for(10000);
+    }
+    std::ifstream in(run_dir + "/pp_record.log");
+    for (std::string l; std::getline(in, l);) {
+      if (l.rfind("demo_", 0) == 0 || l.rfind("pp_record", 0) == 0 || l.find("error") != std::string::npos) {
+        std::printf("  %s\n", l.c_str());
+      }
+    }
+    if (recorder->exit_code() != 0) {
+      std::fprintf(stderr, "pp_record exited with %d; log %s/pp_record.log\n", recorder->exit_code(), run_dir.c_str());
+      clean = false;
+    }
+  }
+  const auto codes = launcher.stop();
   for (const auto& [name, code] : codes) clean = clean && code == 0;
   std::printf("success: %lld/%lld episodes of %s (%.0f%%), %.1f simulated s in %.1f wall s%s\n", successes, ended,
               task.c_str(), ended > 0 ? 100.0 * static_cast<double>(successes) / static_cast<double>(ended) : 0.0, sim_s,
@@ -196,7 +231,7 @@ int main(int argc, char** argv) {
   try {
     pp::Args args(argc, argv,
                   {"duration-s", "encoder-model", "policy-checkpoint", "views", "rate-hz", "run-dir", "domain",
-                   "partition", "cyclone", "world", "producer", "time", "episodes", "seed", "video", "episode-s"},
+                   "partition", "cyclone", "world", "producer", "time", "episodes", "seed", "video", "episode-s", "record"},
                   {"help", "quiet", "real-robot-policy"});
     if (args.has("help")) {
       std::printf(
@@ -205,6 +240,8 @@ int main(int argc, char** argv) {
           "  --real-robot-policy   a random policy in the paper's real-robot trunk/head shapes (else a light one)\n"
           "       pp_loopback_demo --world push_cube|pick_place|stack [--producer expert|policy] [--episodes 5]\n"
           "                        [--seed 0] [--time simulated|realtime] [--video FILE.mp4] [--episode-s S] [--run-dir DIR]\n"
+          "                        [--record DIR]\n"
+          "  --record DIR          record the episodes with pp_record into DIR (HDF5, docs/DATASETS.md)\n"
           "  --world TASK          the simulated cell (MuJoCo) instead of the synthetic camera; prints task success\n%s",
           pp::tools::kDdsFlagsHelp);
       return 0;

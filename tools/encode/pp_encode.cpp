@@ -4,6 +4,7 @@
 //   pp_encode --model DIR [--pos-embed-interp size|offset] [--antialias auto|on|off] [--rope-grid actual|config]
 //             [--threads N] (--pixels IN.safetensors | --images FILE... | --video FILE [--every N])
 //             --out OUT.safetensors
+//   pp_encode --model DIR --dataset DATASET_DIR/dataset.hdf5 [--encoder-id ID] [--out FEATURES.hdf5] [--force]
 //
 // --pixels: `pixel_values` [B, 3, H, W] float32, already normalised.
 // --images / --video: 8-bit images (any OpenCV-readable format) or the frames
@@ -14,6 +15,16 @@
 // register models, `register_tokens`
 // [B, R, D], plus metadata naming the model, its fingerprint, the
 // interpolation and the inputs.
+//
+// --dataset: every camera image of a recorded dataset (docs/DATASETS.md) is
+// encoded into a features file next to it, features_<ID>.hdf5 (float16
+// patch tokens, CLS, pooled per demo and camera), tagged with the encoder id
+// and the fingerprint the camera-encoder publishes for this model folder
+// (weights, position settings and preprocessing), so training and serving
+// cannot silently disagree. An existing file is not overwritten without --force.
+//
+// The fingerprint in either output is the camera-encoder's: the model's and
+// the preprocessing's, hashed together.
 
 #include <cstdio>
 #include <cstring>
@@ -26,23 +37,197 @@
 #include "pp/engine/backend.hpp"
 #include "pp/engine/safetensors.hpp"
 #include "pp/models/vit.hpp"
+#include <nlohmann/json.hpp>
+
+#include "pp/h5/h5.hpp"
 #include "pp/util/args.hpp"
+#include "pp/util/checksum.hpp"
 #include "pp/util/error.hpp"
+#include "pp/util/half.hpp"
 #include "pp/util/time.hpp"
 #include "pp/vision/preprocess.hpp"
+
+namespace {
+
+std::string hex16(uint64_t v) {
+  char b[24];
+  std::snprintf(b, sizeof b, "0x%016llx", static_cast<unsigned long long>(v));
+  return b;
+}
+
+// The fingerprint the camera-encoder publishes: the model's (weights and
+// position settings) and the preprocessing's, hashed together.
+uint64_t served_fingerprint(const pp::models::VisionEncoder& model, const pp::vision::Preprocessor& pre) {
+  const uint64_t parts[2] = {model.fingerprint(), pre.fingerprint()};
+  return pp::hash64(parts, sizeof(parts));
+}
+
+std::string encoder_id_of(const std::string& model_dir) {
+  std::filesystem::path p(model_dir);
+  while (p.has_parent_path() && p.filename().empty()) p = p.parent_path();
+  return p.filename().string();
+}
+
+int demo_number(const std::string& name) {
+  if (name.rfind("demo_", 0) != 0) return -1;
+  try {
+    return std::stoi(name.substr(5));
+  } catch (...) {
+    return -1;
+  }
+}
+
+// --dataset: encodes every image of a recorded dataset into a features file.
+int encode_dataset(const pp::Args& args, pp::models::VitOptions opt, const std::string& interp, const std::string& grid) {
+  namespace fs = std::filesystem;
+  using pp::h5::Type;
+  const std::string path = args.get("dataset");
+  pp::h5::File ds(path, pp::h5::File::Mode::kRead);
+  const pp::h5::Group root = ds.root();
+  if (!root.has("data")) throw pp::Error(path + ": /data: missing (not a dataset in robomimic's layout)");
+  const pp::h5::Group data = root.open_group("data");
+  if (!data.has_attr("pp_format") || data.attr_string("pp_format") != "pp_dataset") {
+    throw pp::Error(path + ": data: attribute pp_format: expected 'pp_dataset', found " +
+                    (data.has_attr("pp_format") ? "'" + data.attr_string("pp_format") + "'" : std::string("none")));
+  }
+  std::vector<std::string> cameras;
+  try {
+    cameras = nlohmann::json::parse(data.attr_string("cameras")).get<std::vector<std::string>>();
+  } catch (const nlohmann::json::exception& e) {
+    throw pp::Error(path + ": data: attribute cameras: expected a JSON list of names: " + e.what());
+  }
+  std::vector<std::pair<int, std::string>> demos;
+  for (const auto& c : data.children()) {
+    if (demo_number(c) >= 0) demos.emplace_back(demo_number(c), c);
+  }
+  std::sort(demos.begin(), demos.end());
+  if (demos.empty()) throw pp::Error(path + ": data: no demo_N episodes");
+  const std::string model_dir = args.get("model");
+  const std::string id = args.get("encoder-id", encoder_id_of(model_dir));
+  if (id.empty() || id.size() > 63) throw pp::ConfigError("--encoder-id: expected 1..63 characters, got '" + id + "'");
+  const std::string out = args.get("out", (fs::path(path).parent_path() / ("features_" + id + ".hdf5")).string());
+  if (fs::exists(out) && !args.has("force")) {
+    throw pp::Error(out + ": exists (pass --force to overwrite it)");
+  }
+  // Sizes from the first image.
+  const std::string first = "data/" + demos[0].second + "/obs/" + cameras[0] + "_image";
+  const pp::h5::DatasetInfo fi = ds.info(first);
+  if (fi.dims.size() != 4 || fi.dims[3] != 3 || fi.type != Type::kU8) {
+    throw pp::Error(path + ": " + first + ": expected uint8 [N, H, W, 3], got rank " + std::to_string(fi.dims.size()));
+  }
+  pp::vision::Preprocessor pre(pp::vision::PreprocessConfig::for_model(model_dir));
+  const auto size = pre.config().output_size(fi.dims[1], fi.dims[2]);
+  opt.max_batch = 8;
+  opt.image_h = size.first;
+  opt.image_w = size.second;
+  auto backend = pp::engine::make_cpu_backend(static_cast<int>(args.get_int("threads", 0)));
+  pp::models::VisionEncoder model(model_dir, opt, *backend);
+  const uint64_t fp = served_fingerprint(model, pre);
+  const int64_t plane = 3 * size.first * size.second;
+  std::vector<float> px(static_cast<size_t>(8 * plane));
+  int64_t images = 0;
+  const int64_t t0 = pp::mono_ns();
+  pp::h5::write_atomically(out, [&](const std::string& tmp) {
+    pp::h5::File f(tmp, pp::h5::File::Mode::kCreate);
+    pp::h5::Group r = f.root();
+    pp::h5::Group od = r.create_group("data");
+    int64_t gh = 0, gw = 0, dim = 0;
+    for (const auto& [n, name] : demos) {
+      const pp::h5::Group demo = data.open_group(name);
+      const int64_t N = demo.attr_int("num_samples");
+      pp::h5::Group og = od.create_group(name);
+      og.set_attr("num_samples", N);
+      for (const std::string& cam : cameras) {
+        const std::string img = "data/" + name + "/obs/" + cam + "_image";
+        const pp::h5::DatasetInfo ii = ds.info(img);
+        if (ii.dims.size() != 4 || ii.dims[0] != N || ii.dims[1] != fi.dims[1] || ii.dims[2] != fi.dims[2] || ii.dims[3] != 3) {
+          std::string got;
+          for (int64_t d : ii.dims) got += (got.empty() ? "" : ", ") + std::to_string(d);
+          throw pp::Error(path + ": " + img + ": expected shape [" + std::to_string(N) + ", " + std::to_string(fi.dims[1]) +
+                          ", " + std::to_string(fi.dims[2]) + ", 3] (num_samples and the first image's size), got [" + got + "]");
+        }
+        pp::h5::Group cg = og.create_group(cam);
+        pp::h5::RowWriter pt, cl, po;
+        for (int64_t b0 = 0; b0 < N; b0 += 8) {
+          const int64_t nb = std::min<int64_t>(8, N - b0);
+          const std::vector<uint8_t> raw = ds.read_rows(img, Type::kU8, b0, nb);
+          const int64_t frame = fi.dims[1] * fi.dims[2] * 3;
+          for (int64_t i = 0; i < nb; ++i) {
+            pre.run(raw.data() + i * frame, static_cast<int>(fi.dims[1]), static_cast<int>(fi.dims[2]),
+                    pp::vision::ChannelOrder::kRGB, px.data() + i * plane);
+          }
+          const auto o = model.forward(px.data(), nb, size.first, size.second);
+          if (!pt.path().size()) {
+            gh = o.grid_h, gw = o.grid_w, dim = o.dim;
+            pt = pp::h5::RowWriter(cg, "patch_tokens", Type::kF16, {o.patches, o.dim}, 1);
+            if (o.cls != nullptr) cl = pp::h5::RowWriter(cg, "cls", Type::kF16, {o.dim}, 64);
+            po = pp::h5::RowWriter(cg, "pooled", Type::kF16, {o.dim}, 64);
+          }
+          std::vector<uint16_t> h(static_cast<size_t>(o.patches * o.dim));
+          for (int64_t i = 0; i < nb; ++i) {
+            for (int64_t k = 0; k < o.patches * o.dim; ++k) h[static_cast<size_t>(k)] = pp::float_to_half(o.patch_tokens[i * o.patches * o.dim + k]);
+            pt.append(h.data());
+            if (o.cls != nullptr) {
+              for (int64_t k = 0; k < o.dim; ++k) h[static_cast<size_t>(k)] = pp::float_to_half(o.cls[i * o.dim + k]);
+              cl.append(h.data());
+            }
+            for (int64_t k = 0; k < o.dim; ++k) h[static_cast<size_t>(k)] = pp::float_to_half(o.pooled[i * o.dim + k]);
+            po.append(h.data());
+          }
+          images += nb;
+        }
+      }
+      std::printf("\rpp_encode: %s (%lld samples x %zu cameras), %lld images, %.1f images/s   ", name.c_str(),
+                  static_cast<long long>(N), cameras.size(), static_cast<long long>(images),
+                  static_cast<double>(images) / std::max(1e-9, static_cast<double>(pp::mono_ns() - t0) * 1e-9));
+      std::fflush(stdout);
+    }
+    od.set_attr("pp_format", std::string("pp_features"));
+    od.set_attr("pp_format_version", int64_t{1});
+    r.set_attr("pp_format", std::string("pp_features"));
+    r.set_attr("pp_format_version", int64_t{1});
+    r.set_attr("encoder_id", id);
+    r.set_attr("encoder_fingerprint", hex16(fp));
+    r.set_attr("encoder_model_dir", fs::absolute(model_dir).string());
+    r.set_attr("model_type", model.config().model_type);
+    r.set_attr("pos_embed_interpolation", interp);
+    r.set_attr("rope_grid", grid);
+    r.set_attr("grid_h", gh);
+    r.set_attr("grid_w", gw);
+    r.set_attr("token_dim", dim);
+    r.set_attr("image_h", size.first);
+    r.set_attr("image_w", size.second);
+    r.set_attr("has_cls", static_cast<int64_t>(model.config().cls ? 1 : 0));
+    r.set_attr("cameras", nlohmann::json(cameras).dump());
+    r.set_attr("dataset", fs::absolute(path).string());
+    r.set_attr("dataset_id", data.attr_string("pp_dataset_id"));
+    od = {};
+    r = {};
+    f.close();
+  });
+  const double s = static_cast<double>(pp::mono_ns() - t0) * 1e-9;
+  std::printf("\npp_encode: %zu demos, %lld images in %.1f s (%.1f images/s) -> %s (encoder %s, fingerprint %s)\n",
+              demos.size(), static_cast<long long>(images), s, static_cast<double>(images) / std::max(s, 1e-9), out.c_str(),
+              id.c_str(), hex16(fp).c_str());
+  return 0;
+}
+
+}  // namespace
 
 int main(int argc, char** argv) {
   try {
     pp::Args args(argc, argv,
-                  {"model", "pos-embed-interp", "antialias", "rope-grid", "threads", "pixels", "images", "video", "every", "out"},
-                  {"help"});
-    const int inputs = args.has("pixels") + args.has("images") + args.has("video");
-    if (args.has("help") || !args.has("model") || inputs != 1 || !args.has("out")) {
+                  {"model", "pos-embed-interp", "antialias", "rope-grid", "threads", "pixels", "images", "video", "every", "out",
+                   "dataset", "encoder-id"},
+                  {"help", "force"});
+    const int inputs = args.has("pixels") + args.has("images") + args.has("video") + args.has("dataset");
+    if (args.has("help") || !args.has("model") || inputs != 1 || (!args.has("out") && !args.has("dataset"))) {
       std::printf(
           "usage: pp_encode --model DIR [--pos-embed-interp size|offset] [--antialias auto|on|off] [--rope-grid actual|config]\n"
           "                 [--threads N]\n"
           "                 (--pixels IN.safetensors | --images FILE [--images FILE]... | --video FILE [--every N])\n"
-          "                 --out OUT.safetensors\n");
+          "                 --out OUT.safetensors\n"
+          "       pp_encode --model DIR --dataset DATASET_DIR/dataset.hdf5 [--encoder-id ID] [--out FEATURES.hdf5] [--force]\n");
       return args.has("help") ? 0 : 2;
     }
     pp::models::VitOptions opt;
@@ -67,10 +252,12 @@ int main(int argc, char** argv) {
       throw pp::ConfigError("--rope-grid: expected actual or config, got '" + grid + "'");
     }
     opt.rope_grid = grid == "actual" ? pp::models::RopeGrid::kActual : pp::models::RopeGrid::kConfig;
+    if (args.has("dataset")) return encode_dataset(args, opt, interp, grid);
     // Inputs: normalised pixel tensors, or 8-bit images run through the
     // model's preprocessing.
     pp::engine::Tensor px;
     std::string source;
+    uint64_t pre_fp = 0;  // the preprocessing's fingerprint (images and videos)
     if (args.has("pixels")) {
       pp::engine::SafeTensorsFile in(args.get("pixels"));
       if (!in.has("pixel_values")) throw pp::Error(in.path() + ": no tensor 'pixel_values' [B, 3, H, W]");
@@ -81,6 +268,7 @@ int main(int argc, char** argv) {
       source = args.get("pixels");
     } else {
       pp::vision::Preprocessor pre(pp::vision::PreprocessConfig::for_model(args.get("model")));
+      pre_fp = pre.fingerprint();
       std::vector<cv::Mat> images;
       if (args.has("images")) {
         for (const auto& f : args.values("images")) {
@@ -147,7 +335,14 @@ int main(int argc, char** argv) {
     if (model.config().cls) outs.emplace_back("cls_token", &cls);
     if (o.registers > 0) outs.emplace_back("register_tokens", &regs);
     std::ostringstream fp;
-    fp << std::hex << model.fingerprint();
+    // Images and videos: the fingerprint the camera-encoder publishes (model
+    // and preprocessing); --pixels (already preprocessed): the model's alone.
+    if (pre_fp != 0) {
+      const uint64_t parts[2] = {model.fingerprint(), pre_fp};
+      fp << std::hex << pp::hash64(parts, sizeof(parts));
+    } else {
+      fp << std::hex << model.fingerprint();
+    }
     pp::engine::write_safetensors(args.get("out"), outs,
                                   {{"model_dir", args.get("model")},
                                    {"model_type", model.config().model_type},

@@ -355,12 +355,14 @@ struct WorldService::Impl {
   bool consumers_ready() {
     if (consumers_seen) return true;
     int64_t next_note = mono_ns() + 5 * kNsPerS;
-    while (frame_w->matched_readers() == 0 && world_w->matched_readers() == 0) {
+    while ((frame_w->matched_readers() == 0 && world_w->matched_readers() == 0) ||
+           frame_w->matched_readers() < cfg.min_frame_readers()) {
       if (stop) return false;
       ws->dispatch(50 * kNsPerMs);
       maybe_status();
       if (mono_ns() > next_note) {
-        spdlog::info("waiting for a reader of pp/camera_frame or pp/sim/world_state before the first observation");
+        spdlog::info("waiting for a reader of pp/camera_frame or pp/sim/world_state (and {} of pp/camera_frame) before the first observation",
+                     cfg.min_frame_readers());
         next_note = mono_ns() + 30 * kNsPerS;
       }
     }
