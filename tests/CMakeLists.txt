@@ -13,9 +13,9 @@ target_link_libraries(pp_test_peer PRIVATE pp_tool_common)
 add_executable(pp_tests support.cpp support_core.cpp alloc_counter.cpp test_dds.cpp test_config.cpp test_tools.cpp test_engine.cpp test_cuda.cpp test_encoders.cpp test_vision.cpp test_camera_encoder.cpp
   test_policy.cpp test_policy_trunk.cpp
   test_franka_bridge.cpp test_pipeline.cpp
-  test_sim_world.cpp test_recorder.cpp
+  test_sim_world.cpp test_recorder.cpp test_teleop.cpp
   device_emulation.cpp test_graphs.cpp)
-target_link_libraries(pp_tests PRIVATE pp::dds pp::msgs pp::config pp::log pp::util pp::engine pp::models pp::vision pp::camera_encoder pp::policy_trunk pp::franka_bridge pp::sim_world pp::sim_expert pp::recorder pp::h5 pp_launcher
+target_link_libraries(pp_tests PRIVATE pp::dds pp::msgs pp::config pp::log pp::util pp::engine pp::models pp::vision pp::camera_encoder pp::policy_trunk pp::franka_bridge pp::sim_world pp::sim_expert pp::recorder pp::h5 pp::teleop pp_launcher
   pp::camera_encoder_config pp::policy_trunk_config pp::franka_bridge_config
   GTest::gtest GTest::gtest_main pp::warnings)
 target_compile_definitions(pp_tests PRIVATE
@@ -32,9 +32,10 @@ target_compile_definitions(pp_tests PRIVATE
   PP_TEST_SIM_WORLD="$<TARGET_FILE:pp_sim_world_main>"
   PP_TEST_SIM_EXPERT="$<TARGET_FILE:pp_sim_expert_main>"
   PP_TEST_RECORD="$<TARGET_FILE:pp_record>"
+  PP_TEST_TELEOP="$<TARGET_FILE:pp_teleop_main>"
   PP_TEST_SOURCE_DIR="${PP_SOURCE_DIR}")
 add_dependencies(pp_tests pp_test_peer ppctl pp_loopback_demo pp_encode pp_camera_encoder_main pp_policy_run pp_policy_trunk_main pp_franka_bridge_main pp_bridge_adversary
-  pp_sim_world_main pp_sim_expert_main pp_record)
+  pp_sim_world_main pp_sim_expert_main pp_record pp_teleop_main)
 if(PP_HAVE_FASTDDS_INTEROP)
   target_compile_definitions(pp_tests PRIVATE PP_TEST_FASTDDS_LISTEN="$<TARGET_FILE:pp_fastdds_listen>")
   add_dependencies(pp_tests pp_fastdds_listen)
@@ -62,6 +63,7 @@ set_tests_properties(FeaturesStream.TwoMegabytesAt30HzZeroLoss Events.DeadlineMi
   MultiHost.NamespacesLinkDownHoldsLinkUpResumes
   SimCell.ExpertPushesTheCubeInSimulatedTime SimCell.ExpertPicksAndPlacesInSimulatedTime SimCell.ExpertStacksInSimulatedTime
   SimCell.ExpertPushesTheCubeInRealTime SimCell.SameSeedGivesIdenticalTrajectoriesInSimulatedTime
+  Teleop.DrivesTheBridgeFromAFifoHoldsOnReleaseAndOnEof
   SimCell.KilledProducerMakesTheBridgeHoldAndTheArmStops SimCell.CamerasPublishFramesOnTheSimulationClockWithIntrinsics
   Demo.WorldModeRunsTheExpertInTheSimulatedCellAndPrintsSuccess Demo.WorldModeRunsCameraEncoderAndPolicyOnTheRenderedViews
   PROPERTIES RUN_SERIAL TRUE)
