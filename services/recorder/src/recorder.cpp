@@ -63,7 +63,7 @@ struct Recorder::Impl {
   pp_msg_EpisodeEvent end{};
   int64_t end_deadline = 0;
   std::string frame_problem;
-  int64_t first_t = 0, last_t = 0;  // sample stamps of the episode
+  std::vector<int64_t> stamps;  // sample stamps of the episode
   RecorderSummary sum;
   uint64_t bytes_at_tick = 0, frames_at_tick = 0;
   int64_t t_start = 0, last_tick = 0, last_line = 0;
@@ -172,8 +172,7 @@ struct Recorder::Impl {
     aligner.poll(
         [&](const Sample& s) {
           writer->append(s);
-          if (first_t == 0) first_t = s.t_ns;
-          last_t = s.t_ns;
+          stamps.push_back(s.t_ns);
         },
         flush, end_ns);
   }
@@ -219,7 +218,11 @@ struct Recorder::Impl {
     }
     const int64_t n = writer->samples();
     const AlignCounters& k = aligner.counters();
-    m.action_dt_s = n > 1 ? static_cast<double>(last_t - first_t) * 1e-9 / static_cast<double>(n - 1) : 0.0;
+    // The sample period: the median spacing (a skipped candidate makes one gap longer).
+    std::vector<int64_t> gaps;
+    for (size_t i = 1; i < stamps.size(); ++i) gaps.push_back(stamps[i] - stamps[i - 1]);
+    std::sort(gaps.begin(), gaps.end());
+    m.action_dt_s = gaps.empty() ? 0.0 : static_cast<double>(gaps[gaps.size() / 2]) * 1e-9;
     if (cell.sample_rate_hz == 0 && m.action_dt_s > 0 && reject.empty()) cell.sample_rate_hz = 1.0 / m.action_dt_s;
     writer->finish(m, chunks);  // throws on a write failure
     sum.bytes += writer->bytes();
@@ -249,7 +252,7 @@ struct Recorder::Impl {
     demo = dataset->next_index();
     aligner.begin(e.start_ns);
     frame_problem.clear();
-    first_t = last_t = 0;
+    stamps.clear();
     if (cell.env_name.empty()) cell.env_name = e.task;
     writer = std::make_unique<EpisodeWriter>(dataset->partial_path(demo), demo, o.cameras, o.gzip);
     recording = true;
