@@ -571,6 +571,43 @@ TEST(ChunkGate, BadChunksAreRejectedAndCountedWhileTheRobotHolds) {
   EXPECT_EQ(admit(chunk(good, pp_msg_ACTION_SPACE_JOINT_POSITION, 5, 8, now, 100 * kMs, 1, 1)), Rejection::kNone) << why;
 }
 
+TEST(ChunkGate, AbsolutePoseAcceptsEitherRotationVectorOfAnOrientation) {
+  SimFranka sim(stepped());
+  ControllerConfig cc;
+  Controller ctl(cc, sim.read());
+  GateConfig gc;
+  gc.expected_policy_id = "p";
+  ChunkGate gate(gc);
+  Plan plan;
+  std::string why;
+  const int64_t now = sim.now_ns();
+  const Pose p = forward_kinematics(sim.read().q);
+  const Vec3 t = position(p), r = rotation_vector(p);
+  const double n = std::sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]);
+  ASSERT_GT(n, 0.1);
+  // The same orientation as a rotation vector longer than pi: -r/|r| (2 pi - |r|).
+  const double k = -(2 * M_PI - n) / n;
+  auto payload = [&](double f) {
+    std::vector<float> a;
+    for (int s = 0; s < 3; ++s) {
+      for (double v : t) a.push_back(static_cast<float>(v));
+      for (double v : r) a.push_back(static_cast<float>(v * f));
+      a.push_back(0.04f);
+    }
+    return a;
+  };
+  std::vector<float> same = payload(k), far = payload(7.0 / n);
+  EXPECT_EQ(gate.admit(chunk(same, pp_msg_ACTION_SPACE_EE_ABSOLUTE_POSE, 3, 7, now, 100 * kMs, 1, 1),
+                       ctl.snapshot(), now, plan, why),
+            Rejection::kNone)
+      << why;
+  for (size_t j = 0; j < kJoints; ++j) EXPECT_NEAR(plan.q[plan.steps - 1][j], sim.read().q[j], 1e-3) << "joint " << j + 1;
+  EXPECT_EQ(gate.admit(chunk(far, pp_msg_ACTION_SPACE_EE_ABSOLUTE_POSE, 3, 7, now, 100 * kMs, 2, 1),
+                       ctl.snapshot(), now, plan, why),
+            Rejection::kRange);
+  EXPECT_NE(why.find("out of any reach"), std::string::npos) << why;
+}
+
 TEST(Watchdog, EmergencyStopHoldRequestsAndReflexRecovery) {
   SimFranka sim(stepped());
   ControllerConfig cc;

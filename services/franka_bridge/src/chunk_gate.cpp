@@ -172,7 +172,11 @@ Rejection ChunkGate::admit(const pp_msg_ActionChunk& c, const Snapshot& now, int
           target[14] += s[2];
         } else {
           const double rn = std::sqrt(double(s[3]) * s[3] + double(s[4]) * s[4] + double(s[5]) * s[5]);
-          if (rn > M_PI + 1e-3 || std::fabs(s[0]) > 2 || std::fabs(s[1]) > 2 || std::fabs(s[2]) > 2) {
+          // A rotation vector of norm in (pi, 2 pi] is a valid orientation
+          // (the same as norm 2 pi - |r| about -r): a policy trained on a
+          // hand pointing down (norm pi) emits norms just above pi about half
+          // the time. Longer ones, or positions 2 m out, are not poses.
+          if (rn > 2 * M_PI + 1e-3 || std::fabs(s[0]) > 2 || std::fabs(s[1]) > 2 || std::fabs(s[2]) > 2) {
             return reject(Rejection::kRange, "step " + std::to_string(k) + ": pose out of any reach");
           }
           target = pose_from({s[0], s[1], s[2]}, {s[3], s[4], s[5]});
