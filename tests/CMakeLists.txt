@@ -13,7 +13,7 @@ target_link_libraries(pp_test_peer PRIVATE pp_tool_common)
 add_executable(pp_tests support.cpp support_core.cpp alloc_counter.cpp test_dds.cpp test_config.cpp test_tools.cpp test_engine.cpp test_cuda.cpp test_encoders.cpp test_vision.cpp test_camera_encoder.cpp
   test_policy.cpp test_policy_trunk.cpp
   test_franka_bridge.cpp test_pipeline.cpp
-  test_sim_world.cpp test_recorder.cpp test_teleop.cpp
+  test_sim_world.cpp test_recorder.cpp test_training.cpp test_teleop.cpp
   device_emulation.cpp test_graphs.cpp)
 target_link_libraries(pp_tests PRIVATE pp::dds pp::msgs pp::config pp::log pp::util pp::engine pp::models pp::vision pp::camera_encoder pp::policy_trunk pp::franka_bridge pp::sim_world pp::sim_expert pp::recorder pp::h5 pp::teleop pp_launcher
   pp::camera_encoder_config pp::policy_trunk_config pp::franka_bridge_config
@@ -32,10 +32,11 @@ target_compile_definitions(pp_tests PRIVATE
   PP_TEST_SIM_WORLD="$<TARGET_FILE:pp_sim_world_main>"
   PP_TEST_SIM_EXPERT="$<TARGET_FILE:pp_sim_expert_main>"
   PP_TEST_RECORD="$<TARGET_FILE:pp_record>"
+  PP_TEST_DEMO_MODELS_DIR="${CMAKE_BINARY_DIR}/demo_models"
   PP_TEST_TELEOP="$<TARGET_FILE:pp_teleop_main>"
   PP_TEST_SOURCE_DIR="${PP_SOURCE_DIR}")
 add_dependencies(pp_tests pp_test_peer ppctl pp_loopback_demo pp_encode pp_camera_encoder_main pp_policy_run pp_policy_trunk_main pp_franka_bridge_main pp_bridge_adversary
-  pp_sim_world_main pp_sim_expert_main pp_record pp_teleop_main)
+  pp_sim_world_main pp_sim_expert_main pp_record pp_teleop_main pp_demo_models)
 if(PP_HAVE_FASTDDS_INTEROP)
   target_compile_definitions(pp_tests PRIVATE PP_TEST_FASTDDS_LISTEN="$<TARGET_FILE:pp_fastdds_listen>")
   add_dependencies(pp_tests pp_fastdds_listen)
@@ -67,6 +68,8 @@ set_tests_properties(FeaturesStream.TwoMegabytesAt30HzZeroLoss Events.DeadlineMi
   SimCell.KilledProducerMakesTheBridgeHoldAndTheArmStops SimCell.CamerasPublishFramesOnTheSimulationClockWithIntrinsics
   Demo.WorldModeRunsTheExpertInTheSimulatedCellAndPrintsSuccess Demo.WorldModeRunsCameraEncoderAndPolicyOnTheRenderedViews
   PROPERTIES RUN_SERIAL TRUE)
+# Record, encode, train both heads, export and serve (about N minutes here).
+set_tests_properties(Training.RecordEncodeTrainExportAndServeInTheSimulatedCell PROPERTIES RUN_SERIAL TRUE TIMEOUT 900)
 # 20 episodes of a task through three processes (about a minute each here).
 set_tests_properties(SimCell.ExpertPushesTheCubeInSimulatedTime SimCell.ExpertPicksAndPlacesInSimulatedTime
   SimCell.ExpertStacksInSimulatedTime SimCell.ExpertPushesTheCubeInRealTime PROPERTIES TIMEOUT 360)
@@ -83,6 +86,11 @@ set_tests_properties(Converters.OfficialVqBetAndDiffusionPolicyCheckpoints PROPE
 # checkpoint; runs when PP_DINOV3_VITS16_DIR and PP_COCO_CATS_IMAGE point at
 # the weights and the image (they cannot be downloaded here), else skipped
 # (exit 77) with a message.
+# Training (Python + torch): losses, resume, export, bad datasets and
+# features files, parity with pp_policy_run, on synthetic fixtures.
+add_test(NAME Training.TrainerUnitTests COMMAND /usr/bin/python3 ${PP_SOURCE_DIR}/tools/test_training.py)
+set_tests_properties(Training.TrainerUnitTests PROPERTIES TIMEOUT 300
+  ENVIRONMENT "PP_POLICY_RUN=$<TARGET_FILE:pp_policy_run>")
 add_test(NAME Encoders.Dinov3PublishedReferenceValues
   COMMAND /usr/bin/python3 ${PP_SOURCE_DIR}/tools/check_dinov3_reference.py)
 set_tests_properties(Encoders.Dinov3PublishedReferenceValues PROPERTIES

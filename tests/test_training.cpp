@@ -1,0 +1,146 @@
+// From demonstrations to a deployed policy, end to end in the simulated
+// cell: record expert episodes through DDS (pp_record), encode them
+// (pp_encode --dataset), train each head for a few dozen steps
+// (tools/pp_train.py, PyTorch on the CPU), export, check the C++ policy
+// against the trained model on held-out windows, then serve the checkpoint
+// in a running policy-trunk and see its chunks executed by the bridge.
+
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <set>
+#include <sstream>
+
+#include "pp/dds/endpoint.hpp"
+#include "pp/dds/participant.hpp"
+#include "pp/dds/waitset.hpp"
+#include "pp/h5/h5.hpp"
+#include "pp/msgs/types.hpp"
+#include "pp/util/process.hpp"
+#include "pp/util/time.hpp"
+#include "support.hpp"
+
+namespace {
+
+namespace fs = std::filesystem;
+
+std::string slurp(const std::string& p) {
+  std::ifstream in(p);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+
+std::string dds_flags(const pp::dds::ParticipantOptions& o) {
+  std::string s;
+  for (const auto& a : pp::test::dds_args(o)) s += " '" + a + "'";
+  return s;
+}
+
+int run(const std::string& cmd, const std::string& log) {
+  std::string out;
+  const int rc = pp::test::run_command(cmd, &out);
+  std::ofstream(log) << "$ " << cmd << "\n" << out;
+  return rc;
+}
+
+TEST(Training, RecordEncodeTrainExportAndServeInTheSimulatedCell) {
+  const std::string dir = pp::test::temp_dir();
+  const auto o = pp::test::isolated("test");
+  const std::string src = PP_TEST_SOURCE_DIR;
+  const std::string encoder = std::string(PP_TEST_DEMO_MODELS_DIR) + "/dinov2-small-demo";
+  ASSERT_TRUE(fs::exists(encoder + "/model.safetensors")) << encoder;
+
+  // 1. Three expert episodes of push_cube, recorded over DDS.
+  ASSERT_EQ(run(std::string(PP_TEST_DEMO) + " --world push_cube --episodes 3 --seed 0 --record " + dir + "/ds --run-dir " +
+                    dir + "/record" + dds_flags(o),
+                dir + "/record.txt"),
+            0)
+      << slurp(dir + "/record.txt") << slurp(dir + "/record/pp_record.log");
+  {
+    pp::h5::File idx(dir + "/ds/dataset.hdf5", pp::h5::File::Mode::kRead);
+    ASSERT_EQ(idx.root().open_group("data").children().size(), 3u) << slurp(dir + "/record/pp_record.log");
+  }
+  // 2. Features of the frozen encoder (the demo model: random weights, labelled so).
+  ASSERT_EQ(run(std::string(PP_TEST_PP_ENCODE) + " --model " + encoder + " --threads 2 --dataset " + dir +
+                    "/ds/dataset.hdf5",
+                dir + "/encode.txt"),
+            0)
+      << slurp(dir + "/encode.txt");
+  const std::string features = dir + "/ds/features_dinov2-small-demo.hdf5";
+  ASSERT_TRUE(fs::exists(features)) << slurp(dir + "/encode.txt");
+
+  // 3. Each head: a few dozen steps of a small model, export, parity with
+  // the C++ policy on held-out windows.
+  const std::string train = "/usr/bin/python3 " + src + "/tools/pp_train.py";
+  const std::string common = " --dataset " + dir + "/ds/dataset.hdf5 --features " + features +
+                             " --frames 2 --chunk 5 --d-model 64 --layers 2 --heads 2 --batch 16 --val-demos 1 --seed 0 --quiet";
+  // VQ-BeT on the patch tokens pooled 4x4 per view (the paper's compression
+  // study; all 2 x 256 patches cost 40 s a step here), Diffusion on the
+  // pooled baseline. A few dozen VQ-BeT steps give chunks near the data;
+  // a diffusion head needs a few hundred before most of its samples are
+  // reachable poses (the bridge refuses the others).
+  const std::map<std::string, std::string> heads = {
+      {"vqbet", " --compress avg_pool:4x4 --steps 40 --vqvae-steps 300 --vq-latent 32 --vq-hidden 64"
+                " --vq-decoder-hidden 32"},
+      {"diffusion", " --tokens pooled --steps 400 --batch 32 --dp-d-model 64 --dp-layers 2 --dp-heads 2"
+                    " --inference-steps 4"}};
+  for (const auto& [head, flags] : heads) {
+    const std::string run_dir = dir + "/run_" + head, ckpt = dir + "/ckpt_" + head;
+    ASSERT_EQ(run(train + common + " --head " + head + flags + " --out " + run_dir + " --export " + ckpt + " --policy-id " +
+                      head + "-e2e",
+                  dir + "/train_" + head + ".txt"),
+              0)
+        << slurp(dir + "/train_" + head + ".txt");
+    ASSERT_TRUE(fs::exists(ckpt + "/config.json"));
+    ASSERT_TRUE(fs::exists(ckpt + "/registration.pbtxt"));
+    ASSERT_EQ(run(train + " parity " + run_dir + " --checkpoint " + ckpt + " --pp-policy-run " + PP_TEST_POLICY_RUN +
+                      " --windows 4",
+                  dir + "/parity_" + head + ".txt"),
+              0)
+        << slurp(dir + "/parity_" + head + ".txt");
+  }
+
+  // 4. Serve each checkpoint: camera-encoder + policy-trunk on the rendered
+  // views, the bridge executing the trained policy's chunks.
+  for (const auto& [head, flags] : heads) {
+    pp::dds::Participant part(o);
+    pp::dds::QosSpec cq = pp::dds::profile("chunks");
+    cq.depth = 64;
+    pp::dds::Reader<pp_msg_ActionChunk> chunks(part, cq);
+    pp::dds::QosSpec sq = pp::dds::profile("state");
+    sq.depth = 64;
+    pp::dds::Reader<pp_msg_RobotState> states(part, sq);
+    std::set<uint64_t> seqs;
+    uint64_t executed = 0;
+    pp::dds::WaitSet ws(part);
+    ws.on_data(chunks, [&] {
+      chunks.take_each([&](const pp_msg_ActionChunk& c, const dds_sample_info_t&) {
+        if (std::string(c.policy_id) == head + "-e2e") seqs.insert(c.header.seq);
+      });
+    });
+    ws.on_data(states, [&] {
+      states.take_each([&](const pp_msg_RobotState& s, const dds_sample_info_t&) {
+        if (s.active_chunk_seq != 0 && seqs.count(s.active_chunk_seq) != 0) ++executed;
+      });
+    });
+    std::vector<std::string> argv = {PP_TEST_DEMO, "--world", "push_cube", "--producer", "policy", "--encoder-model",
+                                     encoder, "--policy-checkpoint", dir + "/ckpt_" + head, "--episodes", "1",
+                                     "--episode-s", "2", "--run-dir", dir + "/serve_" + head};
+    for (const auto& a : pp::test::dds_args(o)) argv.push_back(a);
+    pp::ChildProcess demo(argv, dir + "/serve_" + head + ".txt");
+    const int64_t until = pp::mono_ns() + 240 * pp::kNsPerS;
+    while (demo.running() && pp::mono_ns() < until) ws.dispatch(100 * pp::kNsPerMs);
+    ASSERT_TRUE(demo.wait_for(20000)) << slurp(dir + "/serve_" + head + ".txt");
+    EXPECT_EQ(demo.exit_code(), 0) << slurp(dir + "/serve_" + head + ".txt");
+    EXPECT_GE(seqs.size(), 5u) << head << ": chunks of the trained policy\n"
+                               << slurp(dir + "/serve_" + head + ".txt")
+                               << slurp(dir + "/serve_" + head + "/policy_trunk.log");
+    EXPECT_GT(executed, 0u) << head << ": no RobotState executing one of its chunks\n"
+                            << slurp(dir + "/serve_" + head + "/franka_bridge.log");
+  }
+}
+
+}  // namespace
