@@ -62,6 +62,11 @@ target_link_libraries(pp_encode PRIVATE pp::models pp::vision pp::engine pp::ope
 add_executable(pp_record record/pp_record.cpp)
 target_link_libraries(pp_record PRIVATE pp_tool_common pp::recorder)
 
+add_executable(pp_bench_record bench/record_bench.cpp)
+target_link_libraries(pp_bench_record PRIVATE pp_tool_common pp::h5)
+target_compile_definitions(pp_bench_record PRIVATE PP_BENCH_RECORD="$<TARGET_FILE:pp_record>")
+add_dependencies(pp_bench_record pp_record)
+
 add_executable(pp_policy_run policy/pp_policy_run.cpp)
 target_link_libraries(pp_policy_run PRIVATE pp::models pp::engine pp::util pp::warnings)
 
