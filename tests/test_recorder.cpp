@@ -417,3 +417,130 @@ TEST(Recorder, KilledMidEpisodeLosesOnlyThatEpisodeAndARestartContinues) {
 }
 
 }  // namespace
+
+namespace {
+
+// A small dataset in the recorder's layout written here, then broken in
+// the ways the bad-input rules name.
+void write_dataset(const std::string& dir, int64_t n, int64_t wrist_rows) {
+  fs::create_directories(dir);
+  pp::h5::File f(dir + "/dataset.hdf5", pp::h5::File::Mode::kCreate);
+  pp::h5::Group d = f.root().create_group("data");
+  d.set_attr("pp_format", std::string("pp_dataset"));
+  d.set_attr("pp_dataset_id", std::string("00000000000000aa"));
+  d.set_attr("cameras", std::string("[\"front\",\"wrist\"]"));
+  pp::h5::Group demo = d.create_group("demo_0");
+  demo.set_attr("num_samples", n);
+  pp::h5::Group obs = demo.create_group("obs");
+  std::vector<uint8_t> px(static_cast<size_t>(n * 8 * 8 * 3), 100);
+  obs.write("front_image", pp::h5::Type::kU8, {n, 8, 8, 3}, px.data());
+  obs.write("wrist_image", pp::h5::Type::kU8, {wrist_rows, 8, 8, 3}, px.data());
+  demo = {};
+  obs = {};
+  d = {};
+  f.close();
+}
+
+TEST(Recorder, EncodeAndRecordRefuseForeignFilesTruncatedEpisodesAndOverwrites) {
+  const std::string dir = pp::test::temp_dir();
+  const std::string enc = std::string(PP_TEST_PP_ENCODE) + " --model " + PP_TEST_DEMO_MODELS_DIR + "/dinov2-small-demo --dataset ";
+  std::string out;
+  // Not HDF5.
+  fs::create_directories(dir + "/text");
+  std::ofstream(dir + "/text/dataset.hdf5") << "not a dataset\n";
+  EXPECT_EQ(pp::test::run_command(enc + dir + "/text/dataset.hdf5", &out), 2) << out;
+  EXPECT_NE(out.find(dir + "/text/dataset.hdf5: not an HDF5 file"), std::string::npos) << out;
+  // HDF5 of someone else.
+  fs::create_directories(dir + "/foreign");
+  {
+    pp::h5::File f(dir + "/foreign/dataset.hdf5", pp::h5::File::Mode::kCreate);
+    f.root().create_group("data");
+    f.close();
+  }
+  out.clear();
+  EXPECT_EQ(pp::test::run_command(enc + dir + "/foreign/dataset.hdf5", &out), 2) << out;
+  EXPECT_NE(out.find("data: attribute pp_format: expected 'pp_dataset', found none"), std::string::npos) << out;
+  // pp_record does not write into it either.
+  out.clear();
+  EXPECT_EQ(pp::test::run_command(std::string(PP_TEST_RECORD) + " --out " + dir + "/foreign --cameras front", &out), 1) << out;
+  EXPECT_NE(out.find("not written by pp_record"), std::string::npos) << out;
+  // A truncated episode: the wrist camera has 3 of 5 rows.
+  write_dataset(dir + "/short", 5, 3);
+  out.clear();
+  EXPECT_EQ(pp::test::run_command(enc + dir + "/short/dataset.hdf5", &out), 2) << out;
+  EXPECT_NE(out.find("data/demo_0/obs/wrist_image: expected shape [5, 8, 8, 3]"), std::string::npos) << out;
+  EXPECT_NE(out.find("got [3, 8, 8, 3]"), std::string::npos) << out;
+  EXPECT_FALSE(fs::exists(dir + "/short/features_dinov2-small-demo.hdf5"));
+  // A good one encodes; a second run does not overwrite without --force.
+  write_dataset(dir + "/good", 2, 2);
+  out.clear();
+  ASSERT_EQ(pp::test::run_command(enc + dir + "/good/dataset.hdf5 --threads 2", &out), 0) << out;
+  const std::string feat = dir + "/good/features_dinov2-small-demo.hdf5";
+  {
+    pp::h5::File f(feat, pp::h5::File::Mode::kRead);
+    EXPECT_EQ(f.root().attr_string("dataset_id"), "00000000000000aa");
+    EXPECT_EQ(f.root().attr_string("encoder_id"), "dinov2-small-demo");
+    EXPECT_EQ(f.root().attr_string("encoder_fingerprint").size(), 18u);
+    EXPECT_EQ(f.info("data/demo_0/wrist/patch_tokens").dims, (std::vector<int64_t>{2, 256, 384}));
+    EXPECT_EQ(f.info("data/demo_0/front/cls").type, pp::h5::Type::kF16);
+  }
+  const auto before = fs::last_write_time(feat);
+  out.clear();
+  EXPECT_EQ(pp::test::run_command(enc + dir + "/good/dataset.hdf5", &out), 2) << out;
+  EXPECT_NE(out.find("exists (pass --force to overwrite it)"), std::string::npos) << out;
+  EXPECT_EQ(fs::last_write_time(feat), before);
+}
+
+}  // namespace
+
+namespace {
+
+// The real-robot path: cameras published by pp_camera_publish (JPEG, wall
+// clock stamps), states and chunks on the wall clock, recorded.
+TEST(Recorder, RecordsJpegCamerasFromPpCameraPublishOnTheWallClock) {
+  const std::string dir = pp::test::temp_dir();
+  const auto o = pp::test::isolated("script");
+  pp::ChildProcess rec(record_args(o, dir + "/ds", 1), dir + "/record.log");
+  std::vector<std::unique_ptr<pp::ChildProcess>> cams;
+  for (const char* c : {"front", "wrist"}) {
+    std::vector<std::string> a = {PP_TEST_CAMERA_PUBLISH, "--camera-id", std::string("cell0/") + c, "--synthetic",
+                                  "--width", "64", "--height", "48", "--fps", "30", "--jpeg", "90"};
+    for (const auto& s : pp::test::dds_args(o)) a.push_back(s);
+    cams.push_back(std::make_unique<pp::ChildProcess>(a, dir + "/" + c + ".log"));
+  }
+  ScriptedCell cell(o);
+  ASSERT_TRUE(cell.wait_for_recorder()) << slurp(dir + "/record.log");
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  const int64_t start = pp::wall_ns();
+  cell.event(1, pp_msg_EPISODE_EVENT_START, start, 0);
+  uint64_t c = 0;
+  for (int k = 0; k < 200; ++k) {  // 2 s: a chunk every 100 ms, a state every 10 ms
+    if (k % 10 == 0) c = cell.chunk(pp::wall_ns());
+    cell.state(pp::wall_ns(), c);
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  const int64_t end = pp::wall_ns() - 400 * kMs;
+  for (int k = 0; k < 40; ++k) {
+    cell.state(pp::wall_ns(), c);
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  cell.event(1, pp_msg_EPISODE_EVENT_END, start, end);
+  ASSERT_TRUE(rec.wait_for(15000)) << slurp(dir + "/record.log");
+  EXPECT_EQ(rec.exit_code(), 0) << slurp(dir + "/record.log");
+  pp::h5::File idx(dir + "/ds/dataset.hdf5", pp::h5::File::Mode::kRead);
+  const int64_t n = idx.root().open_group("data").open_group("demo_0").attr_int("num_samples");
+  EXPECT_GE(n, 35) << slurp(dir + "/record.log");  // 1.6 s at 30 Hz: unsynchronised cameras pair within 16.7 ms < 20
+  EXPECT_EQ(idx.info("data/demo_0/obs/front_image").dims, (std::vector<int64_t>{n, 48, 64, 3}));
+  EXPECT_EQ(idx.info("data/demo_0/obs/wrist_image").dims, (std::vector<int64_t>{n, 48, 64, 3}));
+  const auto px = read_u8(idx, "data/demo_0/obs/front_image");
+  uint64_t sum = 0;
+  for (uint8_t v : px) sum += v;
+  EXPECT_GT(sum, px.size() * 5) << "decoded images are black";
+  for (auto& p : cams) p->signal(SIGTERM);
+  for (auto& p : cams) {
+    ASSERT_TRUE(p->wait_for(5000));
+    EXPECT_EQ(p->exit_code(), 0);
+  }
+}
+
+}  // namespace

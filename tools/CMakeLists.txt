@@ -62,6 +62,10 @@ target_link_libraries(pp_encode PRIVATE pp::models pp::vision pp::engine pp::ope
 add_executable(pp_record record/pp_record.cpp)
 target_link_libraries(pp_record PRIVATE pp_tool_common pp::recorder)
 
+# A camera's images as CameraFrames (cameras on another host, the recorder).
+add_executable(pp_camera_publish camera/pp_camera_publish.cpp)
+target_link_libraries(pp_camera_publish PRIVATE pp_tool_common pp::camera_encoder pp::opencv)
+
 add_executable(pp_bench_record bench/record_bench.cpp)
 target_link_libraries(pp_bench_record PRIVATE pp_tool_common pp::h5)
 target_compile_definitions(pp_bench_record PRIVATE PP_BENCH_RECORD="$<TARGET_FILE:pp_record>")
