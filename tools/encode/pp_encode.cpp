@@ -40,8 +40,8 @@
 #include <nlohmann/json.hpp>
 
 #include "pp/h5/h5.hpp"
+#include "pp/models/encoder_identity.hpp"
 #include "pp/util/args.hpp"
-#include "pp/util/checksum.hpp"
 #include "pp/util/error.hpp"
 #include "pp/util/half.hpp"
 #include "pp/util/time.hpp"
@@ -53,19 +53,6 @@ std::string hex16(uint64_t v) {
   char b[24];
   std::snprintf(b, sizeof b, "0x%016llx", static_cast<unsigned long long>(v));
   return b;
-}
-
-// The fingerprint the camera-encoder publishes: the model's (weights and
-// position settings) and the preprocessing's, hashed together.
-uint64_t served_fingerprint(const pp::models::VisionEncoder& model, const pp::vision::Preprocessor& pre) {
-  const uint64_t parts[2] = {model.fingerprint(), pre.fingerprint()};
-  return pp::hash64(parts, sizeof(parts));
-}
-
-std::string encoder_id_of(const std::string& model_dir) {
-  std::filesystem::path p(model_dir);
-  while (p.has_parent_path() && p.filename().empty()) p = p.parent_path();
-  return p.filename().string();
 }
 
 int demo_number(const std::string& name) {
@@ -103,7 +90,7 @@ int encode_dataset(const pp::Args& args, pp::models::VitOptions opt, const std::
   std::sort(demos.begin(), demos.end());
   if (demos.empty()) throw pp::Error(path + ": data: no demo_N episodes");
   const std::string model_dir = args.get("model");
-  const std::string id = args.get("encoder-id", encoder_id_of(model_dir));
+  const std::string id = args.get("encoder-id", pp::models::encoder_id_of(model_dir));
   if (id.empty() || id.size() > 63) throw pp::ConfigError("--encoder-id: expected 1..63 characters, got '" + id + "'");
   const std::string out = args.get("out", (fs::path(path).parent_path() / ("features_" + id + ".hdf5")).string());
   if (fs::exists(out) && !args.has("force")) {
@@ -122,7 +109,7 @@ int encode_dataset(const pp::Args& args, pp::models::VitOptions opt, const std::
   opt.image_w = size.second;
   auto backend = pp::engine::make_cpu_backend(static_cast<int>(args.get_int("threads", 0)));
   pp::models::VisionEncoder model(model_dir, opt, *backend);
-  const uint64_t fp = served_fingerprint(model, pre);
+  const uint64_t fp = pp::models::served_fingerprint(model.fingerprint(), pre.fingerprint());
   const int64_t plane = 3 * size.first * size.second;
   std::vector<float> px(static_cast<size_t>(8 * plane));
   int64_t images = 0;
@@ -338,8 +325,7 @@ int main(int argc, char** argv) {
     // Images and videos: the fingerprint the camera-encoder publishes (model
     // and preprocessing); --pixels (already preprocessed): the model's alone.
     if (pre_fp != 0) {
-      const uint64_t parts[2] = {model.fingerprint(), pre_fp};
-      fp << std::hex << pp::hash64(parts, sizeof(parts));
+      fp << std::hex << pp::models::served_fingerprint(model.fingerprint(), pre_fp);
     } else {
       fp << std::hex << model.fingerprint();
     }

@@ -19,6 +19,7 @@
 #include "pp/engine/backend.hpp"
 #include "pp/engine/cuda_backend.hpp"
 #include "pp/log/log.hpp"
+#include "pp/models/encoder_identity.hpp"
 #include "pp/models/vit.hpp"
 #include "pp/vision/device_preprocess.hpp"
 #include "pp/msgs/sample.hpp"
@@ -59,13 +60,6 @@ namespace {
 
 // Loads `enc` for the configured cameras and warms it with one forward
 // pass. Throws pp::Error / ConfigError naming what is wrong.
-// The encoder id: the model folder's name (trailing separators ignored).
-std::string encoder_id_of(const std::string& model_dir) {
-  std::filesystem::path p(model_dir);
-  while (p.has_parent_path() && p.filename().empty()) p = p.parent_path();
-  return p.filename().string();
-}
-
 std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, const config::CameraEncoderConfig& cfg,
                                             pp_msg_TensorDtype dtype, const std::function<bool()>& keep_going = {},
                                             const std::function<void()>& on_warming = {}) {
@@ -92,7 +86,7 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, con
       enc.clear_rope_grid();
     }
   }
-  e->encoder_id = encoder_id_of(enc.model_dir());
+  e->encoder_id = models::encoder_id_of(enc.model_dir());
   if (e->encoder_id.empty() || e->encoder_id.size() > pp_msg_MAX_ID_LEN) {
     throw ConfigError("encoder.model_dir: the folder name is the encoder id and must be 1..63 characters, got \"" +
                       e->encoder_id + "\" (" + enc.model_dir() + ")");
@@ -176,8 +170,7 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, con
   e->model = std::make_unique<models::VisionEncoder>(enc.model_dir(), mo, *e->backend);
   {
     // Encoder identity = weights + interpolation (model) + preprocessing.
-    const uint64_t parts[2] = {e->model->fingerprint(), e->preprocess->fingerprint()};
-    e->fingerprint = hash64(parts, sizeof(parts));
+    e->fingerprint = models::served_fingerprint(e->model->fingerprint(), e->preprocess->fingerprint());
   }
   e->model_dir = enc.model_dir();
   e->dtype = dtype;
@@ -442,7 +435,7 @@ void EncoderService::Impl::on_command(const pp_msg_EncoderCommand& c) {
         spdlog::warn("encoder command {}: {}", c.command_id, last_message);
         break;
       }
-      const std::string id = encoder_id_of(c.model_dir);
+      const std::string id = models::encoder_id_of(c.model_dir);
       if (id.empty() || id.size() > pp_msg_MAX_ID_LEN) {
         last_result = pp_msg_COMMAND_RESULT_REJECTED;
         last_message = "model_dir \"" + std::string(c.model_dir) + "\": its folder name (the encoder id) must be 1..63 characters";
