@@ -21,8 +21,8 @@ PACKAGES=(
   # surfaceless platform, llvmpipe without a GPU), MP4 through OpenCV's FFmpeg backend
   libmujoco-dev libegl-dev libopengl-dev libegl-mesa0 libgl1-mesa-dri libopencv-imgcodecs-dev
   # recording and datasets (HDF5, robomimic's layout), training (PyTorch on
-  # the CPU, progress bars, loss curves), teleoperation with a SpaceMouse
-  libhdf5-dev python3-h5py python3-tqdm python3-matplotlib libspnav-dev
+  # the CPU, progress bars, loss curves); teleoperation reads /dev/input itself
+  libhdf5-dev python3-h5py python3-tqdm python3-matplotlib
   # tests
   googletest libgtest-dev
   # the converters of official checkpoints and their test (torch reads .pt files)
