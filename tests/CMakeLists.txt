@@ -33,11 +33,12 @@ target_compile_definitions(pp_tests PRIVATE
   PP_TEST_SIM_EXPERT="$<TARGET_FILE:pp_sim_expert_main>"
   PP_TEST_RECORD="$<TARGET_FILE:pp_record>"
   PP_TEST_CAMERA_PUBLISH="$<TARGET_FILE:pp_camera_publish>"
+  PP_TEST_EVAL="$<TARGET_FILE:pp_eval>"
   PP_TEST_DEMO_MODELS_DIR="${CMAKE_BINARY_DIR}/demo_models"
   PP_TEST_TELEOP="$<TARGET_FILE:pp_teleop_main>"
   PP_TEST_SOURCE_DIR="${PP_SOURCE_DIR}")
 add_dependencies(pp_tests pp_test_peer ppctl pp_loopback_demo pp_encode pp_camera_encoder_main pp_policy_run pp_policy_trunk_main pp_franka_bridge_main pp_bridge_adversary
-  pp_sim_world_main pp_sim_expert_main pp_record pp_camera_publish pp_teleop_main pp_demo_models)
+  pp_sim_world_main pp_sim_expert_main pp_record pp_camera_publish pp_eval pp_teleop_main pp_demo_models)
 if(PP_HAVE_FASTDDS_INTEROP)
   target_compile_definitions(pp_tests PRIVATE PP_TEST_FASTDDS_LISTEN="$<TARGET_FILE:pp_fastdds_listen>")
   add_dependencies(pp_tests pp_fastdds_listen)

@@ -3,13 +3,15 @@
 // (pp_encode --dataset), train each head for a few dozen steps
 // (tools/pp_train.py, PyTorch on the CPU), export, check the C++ policy
 // against the trained model on held-out windows, then serve the checkpoint
-// in a running policy-trunk and see its chunks executed by the bridge.
+// in a running policy-trunk through pp_eval and see its chunks executed by
+// the bridge and its report match the world's episode events.
 
 #include <gtest/gtest.h>
 
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <set>
 #include <sstream>
 
@@ -17,6 +19,7 @@
 #include "pp/dds/participant.hpp"
 #include "pp/dds/waitset.hpp"
 #include "pp/h5/h5.hpp"
+#include "pp/msgs/sim_types.hpp"
 #include "pp/msgs/types.hpp"
 #include "pp/util/process.hpp"
 #include "pp/util/time.hpp"
@@ -103,8 +106,9 @@ TEST(Training, RecordEncodeTrainExportAndServeInTheSimulatedCell) {
         << slurp(dir + "/parity_" + head + ".txt");
   }
 
-  // 4. Serve each checkpoint: camera-encoder + policy-trunk on the rendered
-  // views, the bridge executing the trained policy's chunks.
+  // 4. Serve each checkpoint: pp_eval runs 2 rollouts through camera-encoder
+  // + policy-trunk on the rendered views and the bridge executing the
+  // trained policy's chunks; its report must be what happened on DDS.
   for (const auto& [head, flags] : heads) {
     pp::dds::Participant part(o);
     pp::dds::QosSpec cq = pp::dds::profile("chunks");
@@ -113,8 +117,12 @@ TEST(Training, RecordEncodeTrainExportAndServeInTheSimulatedCell) {
     pp::dds::QosSpec sq = pp::dds::profile("state");
     sq.depth = 64;
     pp::dds::Reader<pp_msg_RobotState> states(part, sq);
+    pp::dds::QosSpec eq = pp::dds::profile("commands");
+    eq.depth = 64;
+    pp::dds::Reader<pp_msg_EpisodeEvent> events(part, eq);
     std::set<uint64_t> seqs;
     uint64_t executed = 0;
+    std::vector<pp_msg_EpisodeEvent> ends;
     pp::dds::WaitSet ws(part);
     ws.on_data(chunks, [&] {
       chunks.take_each([&](const pp_msg_ActionChunk& c, const dds_sample_info_t&) {
@@ -126,20 +134,50 @@ TEST(Training, RecordEncodeTrainExportAndServeInTheSimulatedCell) {
         if (s.active_chunk_seq != 0 && seqs.count(s.active_chunk_seq) != 0) ++executed;
       });
     });
-    std::vector<std::string> argv = {PP_TEST_DEMO, "--world", "push_cube", "--producer", "policy", "--encoder-model",
-                                     encoder, "--policy-checkpoint", dir + "/ckpt_" + head, "--episodes", "1",
-                                     "--episode-s", "2", "--run-dir", dir + "/serve_" + head};
+    ws.on_data(events, [&] {
+      events.take_each([&](const pp_msg_EpisodeEvent& e, const dds_sample_info_t&) {
+        if (e.kind == pp_msg_EPISODE_EVENT_END) ends.push_back(e);
+      });
+    });
+    const std::string eval_dir = dir + "/eval_" + head;
+    std::vector<std::string> argv = {PP_TEST_EVAL, "--task", "push_cube", "--encoder-model", encoder, "--checkpoint",
+                                     dir + "/ckpt_" + head, "--rollouts", "2", "--first-seed", "1000", "--episode-s", "2",
+                                     "--run-dir", eval_dir};
     for (const auto& a : pp::test::dds_args(o)) argv.push_back(a);
-    pp::ChildProcess demo(argv, dir + "/serve_" + head + ".txt");
+    pp::ChildProcess eval(argv, dir + "/eval_" + head + ".txt");
     const int64_t until = pp::mono_ns() + 240 * pp::kNsPerS;
-    while (demo.running() && pp::mono_ns() < until) ws.dispatch(100 * pp::kNsPerMs);
-    ASSERT_TRUE(demo.wait_for(20000)) << slurp(dir + "/serve_" + head + ".txt");
-    EXPECT_EQ(demo.exit_code(), 0) << slurp(dir + "/serve_" + head + ".txt");
-    EXPECT_GE(seqs.size(), 5u) << head << ": chunks of the trained policy\n"
-                               << slurp(dir + "/serve_" + head + ".txt")
-                               << slurp(dir + "/serve_" + head + "/policy_trunk.log");
-    EXPECT_GT(executed, 0u) << head << ": no RobotState executing one of its chunks\n"
-                            << slurp(dir + "/serve_" + head + "/franka_bridge.log");
+    while (eval.running() && pp::mono_ns() < until) ws.dispatch(100 * pp::kNsPerMs);
+    ws.dispatch(200 * pp::kNsPerMs);
+    ASSERT_TRUE(eval.wait_for(20000)) << slurp(dir + "/eval_" + head + ".txt");
+    const std::string log = slurp(dir + "/eval_" + head + ".txt");
+    EXPECT_EQ(eval.exit_code(), 0) << log;
+    EXPECT_GE(seqs.size(), 5u) << head << ": chunks of the trained policy\n" << log << slurp(eval_dir + "/policy_trunk.log");
+    EXPECT_GT(executed, 0u) << head << ": no RobotState executing one of its chunks\n" << slurp(eval_dir + "/franka_bridge.log");
+    // The report is what the world said.
+    std::ifstream jf(eval_dir + "/results.json");
+    ASSERT_TRUE(jf) << log;
+    nlohmann::json j;
+    jf >> j;
+    ASSERT_EQ(ends.size(), 2u) << log;
+    ASSERT_EQ(j["rollouts"].size(), 2u) << j.dump(2);
+    int64_t successes = 0;
+    uint64_t reported_chunks = 0;
+    for (size_t i = 0; i < 2; ++i) {
+      const auto& r = j["rollouts"][i];
+      EXPECT_EQ(r["seed"].get<uint64_t>(), 1000 + i);
+      EXPECT_EQ(r["seed"].get<uint64_t>(), ends[i].seed);
+      EXPECT_EQ(r["success"].get<bool>(), static_cast<bool>(ends[i].success));
+      EXPECT_EQ(r["reason"].get<std::string>(), std::string(ends[i].reason));
+      EXPECT_NEAR(r["sim_s"].get<double>(), static_cast<double>(ends[i].end_ns - ends[i].start_ns) * 1e-9, 1e-9);
+      successes += ends[i].success ? 1 : 0;
+      reported_chunks += r["chunks"].get<uint64_t>();
+    }
+    EXPECT_EQ(j["successes"].get<int64_t>(), successes);
+    EXPECT_EQ(j["ended"].get<int64_t>(), 2);
+    EXPECT_LE(reported_chunks, seqs.size());
+    EXPECT_GE(reported_chunks + 2, seqs.size());  // the test's reader may see a chunk after the last END
+    EXPECT_LE(j["ci95"][0].get<double>(), j["success_rate"].get<double>());
+    EXPECT_GE(j["ci95"][1].get<double>(), j["success_rate"].get<double>());
   }
 }
 

@@ -45,6 +45,12 @@ target_compile_definitions(pp_loopback_demo PRIVATE PP_DEMO_MODELS_DIR="${PP_DEM
 add_dependencies(pp_loopback_demo pp_camera_encoder_main pp_policy_trunk_main pp_franka_bridge_main pp_demo_models
   pp_sim_world_main pp_sim_expert_main pp_record)
 
+# Closed-loop evaluation of a checkpoint in the simulated cell (success rate, CI).
+add_executable(pp_eval eval/pp_eval.cpp)
+target_link_libraries(pp_eval PRIVATE pp_launcher nlohmann_json::nlohmann_json)
+target_compile_definitions(pp_eval PRIVATE PP_DEMO_MODELS_DIR="${PP_DEMO_MODELS_DIR}")
+add_dependencies(pp_eval pp_camera_encoder_main pp_policy_trunk_main pp_franka_bridge_main pp_sim_world_main pp_demo_models)
+
 add_executable(pp_dds_bench bench/dds_bench.cpp)
 target_link_libraries(pp_dds_bench PRIVATE pp_tool_common)
 

@@ -77,28 +77,19 @@ int run_world(const pp::Args& args, const std::string& run_dir) {
   const std::string video = args.has("video") ? std::filesystem::absolute(args.get("video")).string() : "";
   const pp::dds::ParticipantOptions dds = pp::tools::dds_options(args, "pp_loopback_demo");
   const std::string partition = args.has("partition") ? dds.partition : "world-" + std::to_string(getpid());
-  const std::string log = "log { level: \"warn\" }\n";
   const std::string record = args.has("record") ? std::filesystem::absolute(args.get("record")).string() : "";
-  std::string cams;
-  if (policy || !video.empty() || !record.empty()) cams += "cameras { name: \"front\" width: 224 height: 224 }\n";
-  if (policy || !record.empty()) cams += "cameras { name: \"wrist\" width: 224 height: 224 }\n";
-  const int frame_readers = (policy ? 1 : 0) + (record.empty() ? 0 : 1);
-  write_file(run_dir + "/sim_world.pbtxt",
-             "identity { service_id: \"sim_world\" cell_id: \"cell0\" }\nlog { level: \"info\" }\ntask: \"" + task +
-                 "\"\ntime: " + (time == "simulated" ? "SIMULATED" : "REALTIME") + "\nepisodes: " + std::to_string(episodes) +
-                 "\nfirst_seed: " + std::to_string(args.get_int("seed", 0)) + "\n" +
-                 (args.has("episode-s") ? "max_episode_s: " + std::to_string(args.get_double("episode-s", 0)) + "\n" : "") + cams +
-                 "min_frame_readers: " + std::to_string(frame_readers) + "\n" +
-                 (video.empty() ? "" : "video_path: \"" + video + "\"\n"));
-  write_file(run_dir + "/franka_bridge.pbtxt",
-             "identity { service_id: \"franka_bridge\" cell_id: \"cell0\" }\n" + log +
-                 "backend: SIM_WORLD\nmode: RECEDING_HORIZON\nreceding_steps: 2\nmax_chunk_age_ms: 300\n"
-                 "chunk_deadline_ms: " + std::string(policy ? "60000" : "2000") + "\nchunk_lease_ms: 3000\n"
-                 "workspace { x_min_m: 0.25 x_max_m: 0.75 y_min_m: -0.35 y_max_m: 0.35 z_min_m: 0.01 z_max_m: 0.70 }\n"
-                 "status_period_s: 0.5\n" + (record.empty() ? "" : "state_rate_hz: 1000\n"));
-  std::string services = "services { name: \"sim_world\" kind: SIM_WORLD config: \"sim_world.pbtxt\" }\n"
-                         "services { name: \"franka_bridge\" kind: FRANKA_BRIDGE config: \"franka_bridge.pbtxt\" }\n";
-  std::string encoder_id;
+  pp::launch::SimCellOptions so;
+  so.task = task;
+  so.simulated_time = time == "simulated";
+  so.episodes = episodes;
+  so.first_seed = args.get_int("seed", 0);
+  so.episode_s = args.get_double("episode-s", 0);
+  so.video = video;
+  so.recorder = !record.empty();
+  so.policy = policy;
+  so.domain_id = dds.domain_id;
+  so.partition = partition;
+  so.cyclone_config = dds.cyclone_config;
   if (policy) {
     std::string encoder = args.get("encoder-model", "");
     std::string ckpt = args.get("policy-checkpoint", "");
@@ -106,34 +97,14 @@ int run_world(const pp::Args& args, const std::string& run_dir) {
       encoder = std::string(PP_DEMO_MODELS_DIR) + "/dinov2-small-demo";
       if (!std::filesystem::exists(encoder + "/model.safetensors")) encoder = pp::launch::write_demo_encoder(run_dir);
     }
-    encoder = std::filesystem::absolute(encoder).string();
-    if (ckpt.empty()) ckpt = pp::launch::write_demo_policy(run_dir, encoder, 2, 224, 224, 2, "vqbet-world-demo");
-    ckpt = std::filesystem::absolute(ckpt).string();
-    encoder_id = std::filesystem::path(encoder).filename().string();
-    std::printf("  policy %s on encoder %s%s\n", ckpt.c_str(), encoder_id.c_str(),
+    so.encoder_dir = std::filesystem::absolute(encoder).string();
+    if (ckpt.empty()) ckpt = pp::launch::write_demo_policy(run_dir, so.encoder_dir, 2, 224, 224, 2, "vqbet-world-demo");
+    so.checkpoint_dir = std::filesystem::absolute(ckpt).string();
+    std::printf("  policy %s on encoder %s%s\n", so.checkpoint_dir.c_str(),
+                std::filesystem::path(so.encoder_dir).filename().c_str(),
                 args.has("policy-checkpoint") ? "" : " (RANDOM WEIGHTS: the demo policy cannot solve the task)");
-    write_file(run_dir + "/camera_encoder.pbtxt",
-               "identity { service_id: \"camera_encoder\" cell_id: \"cell0\" }\n" + log +
-                   "cameras { id: \"cell0/front\" kind: DDS width: 224 height: 224 }\n"
-                   "cameras { id: \"cell0/wrist\" kind: DDS width: 224 height: 224 }\n"
-                   "encoder { model_dir: \"" + encoder + "\" threads: 1 }\nstatus_period_s: 0.5\n");
-    write_file(run_dir + "/policy_trunk.pbtxt",
-               "identity { service_id: \"policy_trunk\" cell_id: \"cell0\" }\n" + log +
-                   "policies { encoder_id: \"" + encoder_id + "\" checkpoint_dir: \"" + ckpt +
-                   "\" }\nthreads: 1\nargmax: true\nmax_feature_age_ms: 2000\nmax_state_age_ms: 2000\n"
-                   "chunk_deadline_ms: 60000\nchunk_lease_ms: 3000\nstatus_period_s: 0.5\n" +
-                   (time == "simulated" ? "use_sim_time: true\n" : ""));
-    services += "services { name: \"policy_trunk\" kind: POLICY_TRUNK config: \"policy_trunk.pbtxt\" }\n"
-                "services { name: \"camera_encoder\" kind: CAMERA_ENCODER config: \"camera_encoder.pbtxt\" }\n";
-  } else {
-    write_file(run_dir + "/sim_expert.pbtxt",
-               "identity { service_id: \"sim_expert\" cell_id: \"cell0\" }\n" + log + "chunk_lease_ms: 3000\n");
-    services += "services { name: \"sim_expert\" kind: SIM_EXPERT config: \"sim_expert.pbtxt\" }\n";
   }
-  std::string dep = "name: \"sim-cell\"\ndomain_id: " + std::to_string(dds.domain_id) + "\npartition: \"" + partition + "\"\n";
-  if (!dds.cyclone_config.empty()) dep += "cyclone_config: \"" + dds.cyclone_config + "\"\n";
-  const std::string deployment = run_dir + "/sim_cell.deploy.pbtxt";
-  write_file(deployment, dep + services);
+  const std::string deployment = pp::launch::write_sim_cell_deployment(run_dir, so);
   pp::config::Deployment d;
   pp::config::load(deployment, {}, d);
 

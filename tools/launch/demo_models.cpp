@@ -109,4 +109,52 @@ std::string write_loopback_deployment(const std::string& run_dir, const Loopback
   return path;
 }
 
+std::string write_sim_cell_deployment(const std::string& run_dir, const SimCellOptions& o) {
+  const std::string log = "log { level: \"warn\" }\n";
+  std::string cams;
+  if (o.policy || !o.video.empty() || o.recorder) cams += "cameras { name: \"front\" width: 224 height: 224 }\n";
+  if (o.policy || o.recorder) cams += "cameras { name: \"wrist\" width: 224 height: 224 }\n";
+  const int frame_readers = (o.policy ? 1 : 0) + (o.recorder ? 1 : 0);
+  write(run_dir + "/sim_world.pbtxt",
+        "identity { service_id: \"sim_world\" cell_id: \"cell0\" }\nlog { level: \"info\" }\ntask: \"" + o.task +
+            "\"\ntime: " + (o.simulated_time ? "SIMULATED" : "REALTIME") + "\nepisodes: " + std::to_string(o.episodes) +
+            "\nfirst_seed: " + std::to_string(o.first_seed) + "\n" +
+            (o.episode_s > 0 ? "max_episode_s: " + std::to_string(o.episode_s) + "\n" : "") + cams +
+            "min_frame_readers: " + std::to_string(frame_readers) + "\n" +
+            (o.video.empty() ? "" : "video_path: \"" + o.video + "\"\n"));
+  write(run_dir + "/franka_bridge.pbtxt",
+        "identity { service_id: \"franka_bridge\" cell_id: \"cell0\" }\n" + log +
+            "backend: SIM_WORLD\nmode: RECEDING_HORIZON\nreceding_steps: 2\nmax_chunk_age_ms: 300\n"
+            "chunk_deadline_ms: " + std::string(o.policy ? "60000" : "2000") + "\nchunk_lease_ms: 3000\n"
+            "workspace { x_min_m: 0.25 x_max_m: 0.75 y_min_m: -0.35 y_max_m: 0.35 z_min_m: 0.01 z_max_m: 0.70 }\n"
+            "status_period_s: 0.5\n" + (o.recorder ? "state_rate_hz: 1000\n" : ""));
+  std::string services = "services { name: \"sim_world\" kind: SIM_WORLD config: \"sim_world.pbtxt\" }\n"
+                         "services { name: \"franka_bridge\" kind: FRANKA_BRIDGE config: \"franka_bridge.pbtxt\" }\n";
+  if (o.policy) {
+    const std::string encoder_id = std::filesystem::path(o.encoder_dir).filename().string();
+    write(run_dir + "/camera_encoder.pbtxt",
+          "identity { service_id: \"camera_encoder\" cell_id: \"cell0\" }\n" + log +
+              "cameras { id: \"cell0/front\" kind: DDS width: 224 height: 224 }\n"
+              "cameras { id: \"cell0/wrist\" kind: DDS width: 224 height: 224 }\n"
+              "encoder { model_dir: \"" + o.encoder_dir + "\" threads: 1 }\nstatus_period_s: 0.5\n");
+    write(run_dir + "/policy_trunk.pbtxt",
+          "identity { service_id: \"policy_trunk\" cell_id: \"cell0\" }\n" + log +
+              "policies { encoder_id: \"" + encoder_id + "\" checkpoint_dir: \"" + o.checkpoint_dir +
+              "\" }\nthreads: 1\nargmax: true\nmax_feature_age_ms: 2000\nmax_state_age_ms: 2000\n"
+              "chunk_deadline_ms: 60000\nchunk_lease_ms: 3000\nstatus_period_s: 0.5\n" +
+              (o.simulated_time ? "use_sim_time: true\n" : ""));
+    services += "services { name: \"policy_trunk\" kind: POLICY_TRUNK config: \"policy_trunk.pbtxt\" }\n"
+                "services { name: \"camera_encoder\" kind: CAMERA_ENCODER config: \"camera_encoder.pbtxt\" }\n";
+  } else {
+    write(run_dir + "/sim_expert.pbtxt",
+          "identity { service_id: \"sim_expert\" cell_id: \"cell0\" }\n" + log + "chunk_lease_ms: 3000\n");
+    services += "services { name: \"sim_expert\" kind: SIM_EXPERT config: \"sim_expert.pbtxt\" }\n";
+  }
+  std::string dep = "name: \"sim-cell\"\ndomain_id: " + std::to_string(o.domain_id) + "\npartition: \"" + o.partition + "\"\n";
+  if (!o.cyclone_config.empty()) dep += "cyclone_config: \"" + o.cyclone_config + "\"\n";
+  const std::string deployment = run_dir + "/sim_cell.deploy.pbtxt";
+  write(deployment, dep + services);
+  return deployment;
+}
+
 }  // namespace pp::launch

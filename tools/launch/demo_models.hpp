@@ -40,4 +40,23 @@ struct LoopbackOptions {
 /// `run_dir`; returns the deployment file.
 std::string write_loopback_deployment(const std::string& run_dir, const LoopbackOptions& options);
 
+/// The simulated cell on this host: pp_sim_world, pp_franka_bridge
+/// (SIM_WORLD) and either the scripted expert or camera-encoder +
+/// policy-trunk on the rendered front and wrist views (224x224).
+struct SimCellOptions {
+  std::string task;
+  bool simulated_time = true;
+  long long episodes = 5, first_seed = 0;
+  double episode_s = 0;           ///< 0: the task's limit
+  std::string video;              ///< MP4 of the front view (absolute path), empty: none
+  bool recorder = false;          ///< a pp_record joins: both views, the world waits for it, states at 1 kHz
+  bool policy = false;            ///< camera-encoder + policy-trunk instead of the expert
+  std::string encoder_dir, checkpoint_dir;  ///< absolute paths (policy)
+  uint32_t domain_id = 0;
+  std::string partition, cyclone_config;
+};
+/// Writes the service configs and `sim_cell.deploy.pbtxt` into `run_dir`;
+/// returns the deployment file. The encoder id is the encoder folder's name.
+std::string write_sim_cell_deployment(const std::string& run_dir, const SimCellOptions& options);
+
 }  // namespace pp::launch
