@@ -93,6 +93,12 @@ set_tests_properties(Converters.OfficialVqBetAndDiffusionPolicyCheckpoints PROPE
 add_test(NAME Training.TrainerUnitTests COMMAND /usr/bin/python3 ${PP_SOURCE_DIR}/tools/test_training.py)
 set_tests_properties(Training.TrainerUnitTests PROPERTIES TIMEOUT 300
   ENVIRONMENT "PP_POLICY_RUN=$<TARGET_FILE:pp_policy_run>")
+# The encoder made here for the simulated tasks (issue 17): the Python
+# DINOv2 against the goldens, pp_sim_frames, a short pretraining whose folder
+# pp_encode serves with the Python numbers, the probes.
+add_test(NAME Encoders.PretrainedHereServedAndProbed COMMAND /usr/bin/python3 ${PP_SOURCE_DIR}/tools/test_pretraining.py)
+set_tests_properties(Encoders.PretrainedHereServedAndProbed PROPERTIES TIMEOUT 300 SKIP_RETURN_CODE 77
+  ENVIRONMENT "PP_SIM_FRAMES=$<TARGET_FILE:pp_sim_frames>;PP_ENCODE=$<TARGET_FILE:pp_encode>;PP_GOLDEN=${PP_SOURCE_DIR}/../shared/golden;EGL_PLATFORM=surfaceless")
 add_test(NAME Encoders.Dinov3PublishedReferenceValues
   COMMAND /usr/bin/python3 ${PP_SOURCE_DIR}/tools/check_dinov3_reference.py)
 set_tests_properties(Encoders.Dinov3PublishedReferenceValues PROPERTIES

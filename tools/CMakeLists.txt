@@ -48,7 +48,8 @@ add_dependencies(pp_loopback_demo pp_camera_encoder_main pp_policy_trunk_main pp
 # Closed-loop evaluation of a checkpoint in the simulated cell (success rate, CI).
 add_executable(pp_eval eval/pp_eval.cpp)
 target_link_libraries(pp_eval PRIVATE pp_launcher nlohmann_json::nlohmann_json)
-target_compile_definitions(pp_eval PRIVATE PP_DEMO_MODELS_DIR="${PP_DEMO_MODELS_DIR}")
+target_compile_definitions(pp_eval PRIVATE PP_DEMO_MODELS_DIR="${PP_DEMO_MODELS_DIR}" PP_SOURCE_DIR="${PP_SOURCE_DIR}")
+target_link_libraries(pp_eval PRIVATE pp::opencv)
 add_dependencies(pp_eval pp_camera_encoder_main pp_policy_trunk_main pp_franka_bridge_main pp_sim_world_main pp_demo_models)
 
 add_executable(pp_dds_bench bench/dds_bench.cpp)
@@ -94,5 +95,7 @@ target_link_libraries(pp_bench_bridge PRIVATE pp::franka_bridge pp::util pp::war
 # The simulated cell: pictures of its views, and its benchmark.
 add_executable(pp_sim_render sim/pp_sim_render.cpp)
 target_link_libraries(pp_sim_render PRIVATE pp::sim_world pp::opencv pp::util pp::warnings)
+add_executable(pp_sim_frames sim/pp_sim_frames.cpp)
+target_link_libraries(pp_sim_frames PRIVATE pp::sim_world pp::franka_bridge pp::h5 pp::util pp::warnings)
 add_executable(pp_bench_world bench/world_bench.cpp)
 target_link_libraries(pp_bench_world PRIVATE pp::sim_world pp::util pp::warnings)
