@@ -424,6 +424,36 @@ TEST(SimCell, KilledProducerMakesTheBridgeHoldAndTheArmStops) {
   EXPECT_EQ(last.control_mode, pp_msg_CONTROL_MODE_HOLD);
 }
 
+// A producer that joins after the first observation went out (a policy
+// still loading) gets it again: simulated time waits, the world repeats the
+// observation with its stamp, and the episode goes on when it is answered.
+TEST(SimCell, UnansweredObservationIsPublishedAgainUntilALateProducerAnswers) {
+  Cell cell{pp::test::isolated(), pp::test::temp_dir(), {}};
+  Watch watch(cell.o);
+  pp::dds::QosSpec fq = pp::dds::profile("frames");
+  fq.depth = 16;
+  pp::dds::Reader<pp_msg_CameraFrame> frames(watch.part, fq);
+  std::map<int64_t, int> copies;  // capture stamp -> front frames seen
+  watch.ws.on_data(frames, [&] {
+    frames.take_each([&](const pp_msg_CameraFrame& f, const dds_sample_info_t&) {
+      if (std::string(f.camera_id) == "simcell/front") ++copies[f.capture_ns];
+    });
+  });
+  cell.world("task: \"push_cube\"\nepisodes: 1\nmax_episode_s: 2\nobservation_resend_ms: 300\n"
+             "cameras { name: \"front\" width: 32 height: 32 }\n");
+  cell.bridge();
+  ASSERT_TRUE(watch.until([&] { return !copies.empty() && copies.begin()->second >= 3; }, 60))
+      << copies.size() << " observations; logs in " << cell.dir;
+  EXPECT_EQ(copies.size(), 1u) << "no new observation while the first is unanswered";
+  cell.expert();
+  ASSERT_TRUE(watch.until([&] { return !watch.ends.empty(); }, 60)) << "logs in " << cell.dir;
+  EXPECT_EQ(std::string(watch.ends[0].reason).find("no chunk"), std::string::npos) << watch.ends[0].reason;
+  EXPECT_GE(copies.size(), 15u) << "the episode went on once the expert answered";
+  watch.until([&] { return false; }, 0.6);
+  EXPECT_GE(watch.counters["sim_world"]["observation_resends"], 2u);
+  EXPECT_EQ(watch.counters["sim_world"]["chunk_wait_timeouts"], 0u);
+}
+
 TEST(SimCell, CamerasPublishFramesOnTheSimulationClockWithIntrinsics) {
   Cell cell{pp::test::isolated(), pp::test::temp_dir(), {}};
   pp::dds::Participant part(cell.o);

@@ -84,6 +84,7 @@ struct WorldService::Impl {
   std::string reset_task;
   // counters
   uint64_t resends = 0, link_timeouts = 0, chunk_timeouts = 0, late_commands = 0, observations = 0;
+  uint64_t observation_resends = 0;
   RateMeter rate_cycles;
   LatencyWindow lat_render{256}, lat_step{4096};
   int64_t next_status = 0;
@@ -175,6 +176,7 @@ struct WorldService::Impl {
     report.counter("link_resends", resends);
     report.counter("link_timeouts", link_timeouts);
     report.counter("chunk_wait_timeouts", chunk_timeouts);
+    report.counter("observation_resends", observation_resends);
     report.counter("commands_refused_non_finite", world->refused_commands());
     report.counter("limit_violations", world->limit_violations());
     report.counter("physics_blowups", world->blowups());
@@ -268,9 +270,25 @@ struct WorldService::Impl {
     }
   }
 
-  void observe(const TaskState& ts) {
-    ++observations;
-    if (traj != nullptr) {
+  // The last rendering of view v as a CameraFrame captured at `now`.
+  void publish_frame(size_t v, int64_t now) {
+    pp_msg_CameraFrame f{};
+    msgs::set_header(f.header, sid(), ++seq_frame, now);
+    msgs::set_string(f.camera_id, views[v].camera_id);
+    f.capture_ns = now;
+    f.width = static_cast<uint32_t>(renderer->view(v).width);
+    f.height = static_cast<uint32_t>(renderer->view(v).height);
+    f.encoding = pp_msg_IMAGE_ENCODING_RAW_RGB8;
+    msgs::borrow(f.data, views[v].rgb.data(), views[v].rgb.size());
+    frame_w->write(f);
+  }
+
+  // One observation: frames of every view, the world state, the clock.
+  // `repeat`: the same observation again (the views as last rendered, the
+  // same stamp), for a consumer that missed it.
+  void observe(const TaskState& ts, bool repeat = false) {
+    if (!repeat) ++observations;
+    if (traj != nullptr && !repeat) {
       std::fprintf(traj, "o %llu %llu", static_cast<unsigned long long>(episode_id),
                    static_cast<unsigned long long>(episode_cycle));
       for (const auto& o : ts.objects) {
@@ -282,20 +300,14 @@ struct WorldService::Impl {
     const int64_t now = sim_now();
     if (renderer) {
       for (size_t v = 0; v < renderer->views(); ++v) {
-        const int64_t t0 = mono_ns();
-        renderer->render(v, views[v].rgb.data());
-        lat_render.record(mono_ns() - t0);
-        pp_msg_CameraFrame f{};
-        msgs::set_header(f.header, sid(), ++seq_frame, now);
-        msgs::set_string(f.camera_id, views[v].camera_id);
-        f.capture_ns = now;
-        f.width = static_cast<uint32_t>(renderer->view(v).width);
-        f.height = static_cast<uint32_t>(renderer->view(v).height);
-        f.encoding = pp_msg_IMAGE_ENCODING_RAW_RGB8;
-        msgs::borrow(f.data, views[v].rgb.data(), views[v].rgb.size());
-        frame_w->write(f);
+        if (!repeat) {
+          const int64_t t0 = mono_ns();
+          renderer->render(v, views[v].rgb.data());
+          lat_render.record(mono_ns() - t0);
+        }
+        publish_frame(v, now);
       }
-      if (video) {
+      if (video && !repeat) {
         const auto& s = renderer->view(0);
         cv::Mat rgb(s.height, s.width, CV_8UC3, views[0].rgb.data()), bgr;
         cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
@@ -432,8 +444,16 @@ struct WorldService::Impl {
         if (simulated() && cfg.wait_for_chunks() && !consumers_ready()) return false;
         observe(ts);
         if (simulated() && cfg.wait_for_chunks()) {
+          // The observation again (same stamp) while nothing answers it.
+          const bool resend = cfg.observation_resend_ms() > 0;
           const Wait w = wait([&] { return chunk_capture >= now; }, static_cast<int64_t>(cfg.chunk_wait_timeout_ms() * 1e6),
-                              static_cast<int64_t>(cfg.link_resend_ms() * 1e6), [] {});
+                              static_cast<int64_t>((resend ? cfg.observation_resend_ms() : cfg.chunk_wait_timeout_ms()) * 1e6),
+                              [&] {
+                                if (!resend) return;
+                                ++observation_resends;
+                                spdlog::info("no chunk computed from the observation at cycle {} yet: publishing it again", cycle);
+                                observe(ts, true);
+                              });
           if (w == Wait::kStopped) return false;
           if (w == Wait::kTimeout) {
             ++chunk_timeouts;
