@@ -12,6 +12,7 @@
 #include <fstream>
 #include <map>
 #include <nlohmann/json.hpp>
+#include <opencv2/videoio.hpp>
 #include <set>
 #include <sstream>
 
@@ -171,6 +172,34 @@ TEST(Training, RecordEncodeTrainExportAndServeInTheSimulatedCell) {
       EXPECT_NEAR(r["sim_s"].get<double>(), static_cast<double>(ends[i].end_ns - ends[i].start_ns) * 1e-9, 1e-9);
       successes += ends[i].success ? 1 : 0;
       reported_chunks += r["chunks"].get<uint64_t>();
+      // Each rollout saw frames, and every chunk it counted has a latency
+      // from the frame it was computed from (both stamps on this host).
+      EXPECT_GT(r["observations"].get<uint64_t>(), 0u) << r.dump(2);
+      EXPECT_GT(r["frame_to_chunk_ms"]["n"].get<uint64_t>(), 0u) << r.dump(2);
+      EXPECT_GT(r["frame_to_chunk_ms"]["p50"].get<double>(), 0.0) << r.dump(2);
+      EXPECT_GE(r["frame_to_chunk_ms"]["p50"].get<double>(), r["inference_ms"]["p50"].get<double>() * 0.5) << r.dump(2);
+      EXPECT_LT(r["frame_to_chunk_ms"]["max"].get<double>(), 240000.0) << r.dump(2);
+      const std::string video = r["video"].get<std::string>();
+      if (!video.empty()) {
+        // the first success and the first failure are filmed, named by their result
+        EXPECT_NE(video.find(ends[i].success ? "_success.mp4" : "_failure.mp4"), std::string::npos) << video;
+        cv::VideoCapture cap(video);
+        ASSERT_TRUE(cap.isOpened()) << video;
+        const double n = cap.get(cv::CAP_PROP_FRAME_COUNT);
+        EXPECT_GE(n, 0.8 * static_cast<double>(r["observations"].get<uint64_t>())) << video;
+        EXPECT_LE(n, static_cast<double>(r["observations"].get<uint64_t>())) << video;
+      }
+    }
+    // One MP4 per kind of result the two rollouts had.
+    size_t videos = 0;
+    for (const auto& r : j["rollouts"]) videos += r["video"].get<std::string>().empty() ? 0 : 1;
+    EXPECT_EQ(videos, successes == 1 ? 2u : 1u) << j.dump(2);
+    EXPECT_GE(j["latency_ms"]["frame_to_chunk"]["n"].get<uint64_t>() + 2, reported_chunks) << j.dump(2);
+    {
+      std::ifstream png(eval_dir + "/results.png", std::ios::binary);
+      char magic[8] = {};
+      png.read(magic, 8);
+      EXPECT_EQ(std::string(magic + 1, 3), "PNG") << "no plot: " << slurp(eval_dir + "/plot.log");
     }
     EXPECT_EQ(j["successes"].get<int64_t>(), successes);
     EXPECT_EQ(j["ended"].get<int64_t>(), 2);

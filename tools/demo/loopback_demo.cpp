@@ -54,12 +54,6 @@ namespace {
 
 pp::tools::Shutdown g_shutdown;
 
-void write_file(const std::string& path, const std::string& text) {
-  std::ofstream f(path);
-  if (!f) throw pp::Error(path + ": cannot write");
-  f << text;
-}
-
 // The simulated cell: pp_sim_world + pp_franka_bridge (SIM_WORLD) + the
 // expert or camera-encoder and policy-trunk; episodes are counted from the
 // world's EpisodeEvents.
@@ -84,6 +78,10 @@ int run_world(const pp::Args& args, const std::string& run_dir) {
   so.episodes = episodes;
   so.first_seed = args.get_int("seed", 0);
   so.episode_s = args.get_double("episode-s", 0);
+  so.image_size = static_cast<int>(args.get_int("image-size", 224));
+  if (so.image_size < 16 || so.image_size > 1024) {
+    throw pp::ConfigError("--image-size: expected 16..1024 pixels, got " + std::to_string(so.image_size));
+  }
   so.video = video;
   so.recorder = !record.empty();
   so.policy = policy;
@@ -202,7 +200,8 @@ int main(int argc, char** argv) {
   try {
     pp::Args args(argc, argv,
                   {"duration-s", "encoder-model", "policy-checkpoint", "views", "rate-hz", "run-dir", "domain",
-                   "partition", "cyclone", "world", "producer", "time", "episodes", "seed", "video", "episode-s", "record"},
+                   "partition", "cyclone", "world", "producer", "time", "episodes", "seed", "video", "episode-s", "record",
+                   "image-size"},
                   {"help", "quiet", "real-robot-policy"});
     if (args.has("help")) {
       std::printf(
@@ -211,7 +210,8 @@ int main(int argc, char** argv) {
           "  --real-robot-policy   a random policy in the paper's real-robot trunk/head shapes (else a light one)\n"
           "       pp_loopback_demo --world push_cube|pick_place|stack [--producer expert|policy] [--episodes 5]\n"
           "                        [--seed 0] [--time simulated|realtime] [--video FILE.mp4] [--episode-s S] [--run-dir DIR]\n"
-          "                        [--record DIR]\n"
+          "                        [--record DIR] [--image-size 224]\n"
+          "  --image-size N        the simulated cameras render N x N (record at the size the policy will see)\n"
           "  --record DIR          record the episodes with pp_record into DIR (HDF5, docs/DATASETS.md)\n"
           "  --world TASK          the simulated cell (MuJoCo) instead of the synthetic camera; prints task success\n%s",
           pp::tools::kDdsFlagsHelp);

@@ -111,9 +111,10 @@ std::string write_loopback_deployment(const std::string& run_dir, const Loopback
 
 std::string write_sim_cell_deployment(const std::string& run_dir, const SimCellOptions& o) {
   const std::string log = "log { level: \"warn\" }\n";
+  const std::string wh = "width: " + std::to_string(o.image_size) + " height: " + std::to_string(o.image_size);
   std::string cams;
-  if (o.policy || !o.video.empty() || o.recorder) cams += "cameras { name: \"front\" width: 224 height: 224 }\n";
-  if (o.policy || o.recorder) cams += "cameras { name: \"wrist\" width: 224 height: 224 }\n";
+  if (o.policy || !o.video.empty() || o.recorder) cams += "cameras { name: \"front\" " + wh + " }\n";
+  if (o.policy || o.recorder) cams += "cameras { name: \"wrist\" " + wh + " }\n";
   const int frame_readers = (o.policy ? 1 : 0) + (o.recorder ? 1 : 0);
   write(run_dir + "/sim_world.pbtxt",
         "identity { service_id: \"sim_world\" cell_id: \"cell0\" }\nlog { level: \"info\" }\ntask: \"" + o.task +
@@ -134,8 +135,8 @@ std::string write_sim_cell_deployment(const std::string& run_dir, const SimCellO
     const std::string encoder_id = std::filesystem::path(o.encoder_dir).filename().string();
     write(run_dir + "/camera_encoder.pbtxt",
           "identity { service_id: \"camera_encoder\" cell_id: \"cell0\" }\n" + log +
-              "cameras { id: \"cell0/front\" kind: DDS width: 224 height: 224 }\n"
-              "cameras { id: \"cell0/wrist\" kind: DDS width: 224 height: 224 }\n"
+              "cameras { id: \"cell0/front\" kind: DDS " + wh + " }\n"
+              "cameras { id: \"cell0/wrist\" kind: DDS " + wh + " }\n"
               "encoder { model_dir: \"" + o.encoder_dir + "\" threads: 1 }\nstatus_period_s: 0.5\n");
     write(run_dir + "/policy_trunk.pbtxt",
           "identity { service_id: \"policy_trunk\" cell_id: \"cell0\" }\n" + log +

@@ -48,6 +48,7 @@ struct SimCellOptions {
   bool simulated_time = true;
   long long episodes = 5, first_seed = 0;
   double episode_s = 0;           ///< 0: the task's limit
+  int image_size = 224;           ///< the cameras render image_size x image_size
   std::string video;              ///< MP4 of the front view (absolute path), empty: none
   bool recorder = false;          ///< a pp_record joins: both views, the world waits for it, states at 1 kHz
   bool policy = false;            ///< camera-encoder + policy-trunk instead of the expert
