@@ -26,9 +26,12 @@ def label_of(r):
     type, else the policy id."""
     pid, task = r.get("policy_id", ""), r["task"]
     if pid.startswith(task + "_"):
-        parts = pid[len(task) + 1:].split("_")
-        if len(parts) >= 2:
-            return f"{task}\n{parts[0]} {parts[1]}" + (" (real time)" if r.get("time") == "realtime" else "")
+        head, _, rest = pid[len(task) + 1:].partition("_")
+        obs = next((o for o in ("patches_all", "patches", "cls", "pool") if rest.startswith(o + "_")), None)
+        if obs:
+            tag = rest[len(obs) + 1:].split("_", 1)
+            extra = f" [{tag[1]}]" if len(tag) > 1 else ""
+            return f"{task}{extra}\n{head} {obs}" + (" (real time)" if r.get("time") == "realtime" else "")
     try:
         with open(os.path.join(r["checkpoint"], "config.json")) as f:
             return f"{task}\n{json.load(f)['head']['type']}"
