@@ -64,13 +64,13 @@ def single(r, out, title):
 
 
 def compare(rs, out, title):
-    fig, ax = plt.subplots(figsize=(max(6, 1.3 * len(rs)), 4))
+    fig, ax = plt.subplots(figsize=(max(6, 1.8 * len(rs)), 4))
     xs = range(len(rs))
     rates = [100 * r["success_rate"] for r in rs]
     err = [[100 * (r["success_rate"] - r["ci95"][0]) for r in rs], [100 * (r["ci95"][1] - r["success_rate"]) for r in rs]]
     ax.bar(xs, rates, yerr=err, capsize=4, color="tab:blue")
     for x, r in zip(xs, rs):
-        ax.text(x, 2, f"{r['successes']}/{r['ended']}", ha="center", fontsize=8, color="white")
+        ax.text(x, 100 * r["ci95"][1] + 2, f"{r['successes']}/{r['ended']}", ha="center", fontsize=8)
     ax.set_xticks(list(xs))
     ax.set_xticklabels([label_of(r) for r in rs], fontsize=8)
     ax.set_ylabel("success % (95 % Wilson CI)")
