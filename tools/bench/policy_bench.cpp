@@ -25,6 +25,7 @@
 #include <string>
 #include <vector>
 
+#include "../common/list_arg.hpp"
 #include "pp/engine/backend.hpp"
 #include "pp/engine/graph_cache.hpp"
 #include "pp/models/policy.hpp"
@@ -57,16 +58,6 @@ std::vector<Case> all_cases() {
   return c;
 }
 
-std::vector<std::string> split(const std::string& s) {
-  std::vector<std::string> out;
-  std::stringstream ss(s);
-  std::string item;
-  while (std::getline(ss, item, ',')) {
-    if (!item.empty()) out.push_back(item);
-  }
-  return out;
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -75,8 +66,8 @@ int main(int argc, char** argv) {
     const std::string kind = args.get("backend", "cpu"), precision = args.get("precision", "fp32");
     const int iters = static_cast<int>(args.get_int("iters", 10));
     const int warmup = static_cast<int>(args.get_int("warmup", 2));
-    const auto wanted = split(args.get("configs", "vqbet-real-robot,vqbet-pusht,dp-pusht-ddim10,dp-pusht-ddpm100"));
-    const auto threads = split(kind == "cuda" ? "1" : args.get("threads", "1,2"));
+    const auto wanted = pp::tools::split_list(args.get("configs", "vqbet-real-robot,vqbet-pusht,dp-pusht-ddim10,dp-pusht-ddpm100"));
+    const auto threads = pp::tools::split_list(kind == "cuda" ? "1" : args.get("threads", "1,2"));
     const long long graphs = args.get_int("graphs", 1);
     if (graphs != 0 && graphs != 1) throw pp::ConfigError("--graphs: expected 0 or 1, got " + std::to_string(graphs));
     std::printf("backend %s, %s products, graphs %s\n", kind.c_str(), precision.c_str(), graphs != 0 ? "on" : "off");

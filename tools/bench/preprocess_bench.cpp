@@ -23,6 +23,7 @@
 #include <string>
 #include <vector>
 
+#include "../common/list_arg.hpp"
 #include "pp/engine/cuda_backend.hpp"
 #include "pp/util/args.hpp"
 #include "pp/util/error.hpp"
@@ -31,17 +32,6 @@
 #include "pp/vision/preprocess.hpp"
 
 namespace {
-
-std::vector<std::string> split(const std::string& s) {
-  std::vector<std::string> out;
-  size_t pos = 0;
-  while (pos <= s.size()) {
-    const size_t comma = std::min(s.find(',', pos), s.size());
-    if (comma > pos) out.push_back(s.substr(pos, comma - pos));
-    pos = comma + 1;
-  }
-  return out;
-}
 
 pp::vision::PreprocessConfig config_named(const std::string& name) {
   using pp::vision::PreprocessConfig;
@@ -89,9 +79,9 @@ int main(int argc, char** argv) {
     std::printf("preprocessing, %lld view(s) per iteration, %d iterations; times in ms (median / p90)\n",
                 static_cast<long long>(views), iters);
     std::printf("%-8s %-10s %-9s %17s %17s %17s\n", "config", "frame", "output", "cpu", "cpu+upload", "gpu");
-    for (const std::string& name : split(args.get("configs", "dinov2,siglip,vjepa2"))) {
+    for (const std::string& name : pp::tools::split_list(args.get("configs", "dinov2,siglip,vjepa2"))) {
       const pp::vision::PreprocessConfig cfg = config_named(name);
-      for (const std::string& size : split(args.get("sizes", "640x480,1280x720"))) {
+      for (const std::string& size : pp::tools::split_list(args.get("sizes", "640x480,1280x720"))) {
         const size_t x = size.find('x');
         if (x == std::string::npos) throw pp::Error("--sizes: expected WxH, got '" + size + "'");
         const int64_t w = std::stoll(size.substr(0, x)), h = std::stoll(size.substr(x + 1));

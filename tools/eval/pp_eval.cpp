@@ -238,7 +238,7 @@ int run(const pp::Args& args) {
     });
   });
   long long ended = 0, successes = 0;
-  const int64_t t_start = pp::mono_ns();
+  const int64_t t0 = pp::mono_ns();
   ws.on_data(events, [&] {
     events.take_each([&](const pp_msg_EpisodeEvent& e, const dds_sample_info_t&) {
       if (e.kind == pp_msg_EPISODE_EVENT_START) {
@@ -278,7 +278,7 @@ int run(const pp::Args& args) {
                   ended, K, static_cast<unsigned long long>(r.seed), r.success ? "SUCCESS" : "failure", r.sim_s,
                   static_cast<unsigned long long>(r.chunks), static_cast<unsigned long long>(r.accepted),
                   static_cast<unsigned long long>(r.rejected), static_cast<unsigned long long>(r.holds), pct(r.infer_ms, 0.5),
-                  pct(r.e2e_ms, 0.5), successes, ended, static_cast<double>(pp::mono_ns() - t_start) * 1e-9,
+                  pct(r.e2e_ms, 0.5), successes, ended, static_cast<double>(pp::mono_ns() - t0) * 1e-9,
                   r.success ? "" : ": ", r.success ? "" : r.reason.c_str());
       std::fflush(stdout);
       current = nullptr;
@@ -288,7 +288,6 @@ int run(const pp::Args& args) {
               K, so.first_seed, time.c_str(), policy_id.c_str(), so.checkpoint_dir.c_str(),
               std::filesystem::path(so.encoder_dir).filename().c_str(), run_dir.c_str());
   std::fflush(stdout);
-  const int64_t t0 = pp::mono_ns();
   launcher.start();
   bool crashed = false;
   while (!g_shutdown.requested() && ended < K) {

@@ -21,8 +21,8 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <sstream>
 
+#include "../common/list_arg.hpp"
 #include "pp/franka_bridge/kinematics.hpp"
 #include "pp/franka_bridge/robot.hpp"
 #include "pp/h5/h5.hpp"
@@ -33,15 +33,6 @@
 #include "pp/util/error.hpp"
 
 namespace {
-
-std::vector<std::string> split(const std::string& s) {
-  std::vector<std::string> out;
-  std::stringstream ss(s);
-  for (std::string t; std::getline(ss, t, ',');) {
-    if (!t.empty()) out.push_back(t);
-  }
-  return out;
-}
 
 // Hand pointing down (TCP z along -z of the base), turned by `yaw` about z.
 pp::franka_bridge::Pose hand_down(const pp::franka_bridge::Vec3& p, double yaw) {
@@ -65,8 +56,8 @@ int main(int argc, char** argv) {
     if (n < 1) throw pp::ConfigError("--frames: expected >= 1, got " + std::to_string(n));
     const long long first_seed = args.get_int("first-seed", 100000);
     const int size = static_cast<int>(args.get_int("size", 112));
-    const auto tasks = split(args.get("tasks", "push_cube,pick_place"));
-    const auto views = split(args.get("views", "front,wrist"));
+    const auto tasks = pp::tools::split_list(args.get("tasks", "push_cube,pick_place"));
+    const auto views = pp::tools::split_list(args.get("views", "front,wrist"));
     if (tasks.empty() || views.empty()) throw pp::ConfigError("--tasks and --views: expected at least one name each");
 
     std::vector<std::unique_ptr<pp::sim_world::World>> worlds;

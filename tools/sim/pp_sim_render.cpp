@@ -11,26 +11,13 @@
 #include <filesystem>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
-#include <sstream>
 
+#include "../common/list_arg.hpp"
 #include "pp/sim_world/renderer.hpp"
 #include "pp/sim_world/service.hpp"
 #include "pp/sim_world/world.hpp"
 #include "pp/util/args.hpp"
 #include "pp/util/error.hpp"
-
-namespace {
-
-std::vector<std::string> split(const std::string& s) {
-  std::vector<std::string> out;
-  std::stringstream ss(s);
-  for (std::string t; std::getline(ss, t, ',');) {
-    if (!t.empty()) out.push_back(t);
-  }
-  return out;
-}
-
-}  // namespace
 
 int main(int argc, char** argv) {
   try {
@@ -43,8 +30,8 @@ int main(int argc, char** argv) {
     const std::string out = args.get("out");
     std::filesystem::create_directories(out);
     const int size = static_cast<int>(args.get_int("size", 224));
-    const auto tasks = split(args.get("tasks", "push_cube,pick_place,stack"));
-    const auto views = split(args.get("views", "front,wrist"));
+    const auto tasks = pp::tools::split_list(args.get("tasks", "push_cube,pick_place,stack"));
+    const auto views = pp::tools::split_list(args.get("views", "front,wrist"));
     for (const auto& task : tasks) {
       pp::sim_world::WorldOptions o;
       o.mjcf_dir = args.get("mjcf-dir", pp::sim_world::default_mjcf_dir());
