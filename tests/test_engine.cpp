@@ -173,7 +173,7 @@ TEST(SafeTensors, BadFilesGiveClearErrors) {
   p = write_bytes(dir, "len.safetensors", header("{}", "").substr(0, 8) + "{");
   EXPECT_NE(error_of([&] { SafeTensorsFile f(p); }).find("header length 2 exceeds the file"), std::string::npos);
   p = write_bytes(dir, "json.safetensors", header("{nope", ""));
-  EXPECT_NE(error_of([&] { SafeTensorsFile f(p); }).find("not valid JSON"), std::string::npos);
+  EXPECT_NE(error_of([&] { SafeTensorsFile f(p); }).find("header: invalid JSON"), std::string::npos);
   p = write_bytes(dir, "off.safetensors", header(R"({"w":{"dtype":"F32","shape":[2,2],"data_offsets":[0,16]}})",
                                                   std::string(8, '\0')));
   std::string e = error_of([&] { SafeTensorsFile f(p); });

@@ -8,7 +8,6 @@
 #include <charconv>
 #include <filesystem>
 #include <fstream>
-#include <regex>
 #include <set>
 #include <sstream>
 
@@ -35,8 +34,25 @@ void collect_names(const gp::Descriptor* d, std::set<const gp::Descriptor*>& see
   }
 }
 
+// The name protobuf quotes after `prefix` in `message` (an identifier), or
+// false. A plain scan: std::regex recursed once per character and overflowed
+// the stack on a 25k-character unknown name.
+bool quoted_after(const std::string& message, const char* prefix, std::string* word) {
+  const size_t at = message.find(prefix);
+  if (at == std::string::npos) return false;
+  const size_t begin = at + std::char_traits<char>::length(prefix);
+  const size_t end = message.find('"', begin);
+  if (end == std::string::npos || end == begin) return false;
+  *word = message.substr(begin, end - begin);
+  return true;
+}
+
+// Names longer than any field get no suggestion (and no quadratic edit distance).
+constexpr size_t kMaxSuggestedNameLength = 128;
+
 std::string closest(const std::string& word, const std::vector<std::string>& candidates) {
   std::string best;
+  if (word.size() > kMaxSuggestedNameLength) return best;
   size_t best_d = std::max<size_t>(3, word.size() / 3) + 1;
   for (const auto& c : candidates) {
     size_t d = edit_distance(word, c);
@@ -63,14 +79,12 @@ class Collector : public gp::io::ErrorCollector {
   void add(const char* kind, int line, int column, const std::string& message) {
     if (kind[0] == 'e') ++errors_;
     std::string hint;
-    std::smatch m;
-    static const std::regex field_re(R"(has no field named \"([A-Za-z0-9_]+)\")");
-    static const std::regex enum_re(R"(Unknown enumeration value of \"([A-Za-z0-9_]+)\")");
-    if (std::regex_search(message, m, field_re)) {
-      std::string c = closest(m[1].str(), fields_);
+    std::string word;
+    if (quoted_after(message, "has no field named \"", &word)) {
+      std::string c = closest(word, fields_);
       if (!c.empty()) hint = " (did you mean '" + c + "'?)";
-    } else if (std::regex_search(message, m, enum_re)) {
-      std::string c = closest(m[1].str(), enum_values_);
+    } else if (quoted_after(message, "Unknown enumeration value of \"", &word)) {
+      std::string c = closest(word, enum_values_);
       if (!c.empty()) hint = " (did you mean '" + c + "'?)";
     }
     text_ += origin_ + ":" + std::to_string(line + 1) + ":" + std::to_string(column + 1) + ": " + kind + ": " +

@@ -1,9 +1,9 @@
 #include "pp/engine/json_config.hpp"
 
-#include <fstream>
 #include <nlohmann/json.hpp>
 
 #include "pp/util/error.hpp"
+#include "pp/util/json.hpp"
 
 namespace pp::engine {
 
@@ -12,13 +12,7 @@ struct JsonConfig::Impl {
 };
 
 JsonConfig::JsonConfig(const std::string& path) : path_(path), impl_(std::make_unique<Impl>()) {
-  std::ifstream f(path);
-  if (!f) throw Error(path + ": cannot open");
-  try {
-    impl_->j = nlohmann::json::parse(f);
-  } catch (const nlohmann::json::parse_error& e) {
-    throw Error(path + ": invalid JSON: " + e.what());
-  }
+  impl_->j = pp::json::parse_file(path);
   if (!impl_->j.is_object()) throw Error(path + ": expected a JSON object at the top level");
 }
 
@@ -45,7 +39,7 @@ bool JsonConfig::has(const std::string& key) const { return lookup(impl_->j, key
 
 namespace {
 [[noreturn]] void wrong(const std::string& path, const std::string& key, const char* expected, const nlohmann::json& v) {
-  throw Error(path + ": key '" + key + "': expected " + expected + ", got " + v.dump());
+  throw Error(path + ": key '" + key + "': expected " + expected + ", got " + pp::json::excerpt(v));
 }
 }  // namespace
 

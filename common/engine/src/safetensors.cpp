@@ -16,6 +16,7 @@
 #include "pp/util/checksum.hpp"
 #include "pp/util/error.hpp"
 #include "pp/util/half.hpp"
+#include "pp/util/json.hpp"
 
 namespace pp::engine {
 
@@ -93,12 +94,8 @@ SafeTensorsFile::SafeTensorsFile(const std::string& path) : path_(path) {
     }
     data_ = map_ + 8 + header_len;
     data_size_ = map_size_ - 8 - header_len;
-    nlohmann::json h;
-    try {
-      h = nlohmann::json::parse(map_ + 8, map_ + 8 + header_len);
-    } catch (const nlohmann::json::parse_error& e) {
-      throw Error(path + ": header is not valid JSON: " + e.what());
-    }
+    const nlohmann::json h = pp::json::parse(
+        std::string_view(reinterpret_cast<const char*>(map_ + 8), static_cast<size_t>(header_len)), path + ": header");
     if (!h.is_object()) throw Error(path + ": header: expected a JSON object");
     for (auto it = h.begin(); it != h.end(); ++it) {
       const std::string& name = it.key();
@@ -113,19 +110,19 @@ SafeTensorsFile::SafeTensorsFile(const std::string& path) : path_(path) {
       }
       const std::string where = path + ": tensor '" + name + "'";
       if (!v.is_object() || !v.contains("dtype") || !v.contains("shape") || !v.contains("data_offsets"))
-        throw Error(where + ": expected {dtype, shape, data_offsets}, got " + v.dump());
+        throw Error(where + ": expected {dtype, shape, data_offsets}, got " + pp::json::excerpt(v));
       TensorInfo info;
       if (!v["dtype"].is_string() || !parse_dtype(v["dtype"].get<std::string>(), &info.dtype))
-        throw Error(where + ": unknown dtype " + v["dtype"].dump());
-      if (!v["shape"].is_array()) throw Error(where + ": shape: expected an array, got " + v["shape"].dump());
+        throw Error(where + ": unknown dtype " + pp::json::excerpt(v["dtype"]));
+      if (!v["shape"].is_array()) throw Error(where + ": shape: expected an array, got " + pp::json::excerpt(v["shape"]));
       for (const auto& d : v["shape"]) {
         if (!d.is_number_integer() || d.get<int64_t>() < 0)
-          throw Error(where + ": shape: expected non-negative integers, got " + v["shape"].dump());
+          throw Error(where + ": shape: expected non-negative integers, got " + pp::json::excerpt(v["shape"]));
         info.shape.push_back(d.get<int64_t>());
       }
       const auto& off = v["data_offsets"];
       if (!off.is_array() || off.size() != 2 || !off[0].is_number_unsigned() || !off[1].is_number_unsigned())
-        throw Error(where + ": data_offsets: expected [begin, end], got " + off.dump());
+        throw Error(where + ": data_offsets: expected [begin, end], got " + pp::json::excerpt(off));
       info.begin = off[0].get<uint64_t>();
       info.end = off[1].get<uint64_t>();
       if (info.end < info.begin || info.end > data_size_) {
@@ -218,13 +215,7 @@ WeightStore::WeightStore(const std::string& model_dir) : dir_(model_dir) {
   if (fs::exists(single)) {
     files_.push_back(std::make_unique<SafeTensorsFile>(single.string()));
   } else if (fs::exists(index)) {
-    std::ifstream f(index);
-    nlohmann::json j;
-    try {
-      j = nlohmann::json::parse(f);
-    } catch (const nlohmann::json::parse_error& e) {
-      throw Error(index.string() + ": invalid JSON: " + e.what());
-    }
+    const nlohmann::json j = pp::json::parse_file(index.string());
     if (!j.contains("weight_map") || !j["weight_map"].is_object())
       throw Error(index.string() + ": expected a \"weight_map\" object");
     std::map<std::string, size_t> shard_ids;

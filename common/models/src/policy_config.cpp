@@ -13,6 +13,7 @@
 #include "pp/models/policy.hpp"
 #include "pp/util/args.hpp"
 #include "pp/util/error.hpp"
+#include "pp/util/json.hpp"
 
 namespace pp::models {
 
@@ -101,10 +102,10 @@ class Obj {
   }
   [[noreturn]] void fail(const std::string& what, const json& got) const {
     throw Error(origin_ + ": " + (path_.empty() ? std::string("top level") : path_) + ": " + what + ", got " +
-                got.dump());
+                pp::json::excerpt(got));
   }
   [[noreturn]] void fail_key(const std::string& key, const std::string& what, const json& got) const {
-    throw Error(origin_ + ": " + name(key) + ": expected " + what + ", got " + got.dump());
+    throw Error(origin_ + ": " + name(key) + ": expected " + what + ", got " + pp::json::excerpt(got));
   }
   std::string name(const std::string& key) const { return path_.empty() ? key : path_ + "." + key; }
   const json* find(const std::string& key) {
@@ -229,12 +230,7 @@ uint64_t parse_fingerprint(const std::string& s, const std::string& origin) {
 }  // namespace
 
 PolicyConfig PolicyConfig::parse(const std::string& text, const std::string& origin) {
-  json j;
-  try {
-    j = json::parse(text);
-  } catch (const json::parse_error& e) {
-    throw Error(origin + ": invalid JSON: " + e.what());
-  }
+  const json j = pp::json::parse(text, origin);
   PolicyConfig c;
   Obj top(j, origin, "");
   const std::string fmt = top.string("format");

@@ -29,7 +29,18 @@ size_t seq_bytes(const Seq& seq) {
 // run on every received PatchFeatures payload (up to MBs), so they are built
 // for AVX-512 and AVX2 too and the best one is picked at load time (ifunc):
 // 4x faster than the SSE2 baseline on the development machine.
+// ThreadSanitizer cannot run ifunc resolvers (they run before its runtime is
+// set up), so a TSan build uses the baseline loop.
+#if defined(__SANITIZE_THREAD__)
+#define PP_SIMD_CLONES
+#elif defined(__has_feature)
+#if __has_feature(thread_sanitizer)
+#define PP_SIMD_CLONES
+#endif
+#endif
+#ifndef PP_SIMD_CLONES
 #define PP_SIMD_CLONES __attribute__((target_clones("avx512f", "avx2", "default")))
+#endif
 PP_SIMD_CLONES bool all_finite_f32(const uint8_t* bytes, size_t n) {
   uint32_t bad = 0;
   for (size_t i = 0; i < n; ++i) {
@@ -241,6 +252,14 @@ const char* encoding_name(pp_msg_ImageEncoding e) {
   return "?";
 }
 
+// a - b in microseconds as text; "overflow" where the difference does not
+// fit (stamps come from the network: any int64 pair is possible).
+std::string diff_us(int64_t a, int64_t b) {
+  int64_t d = 0;
+  if (__builtin_sub_overflow(a, b, &d)) return "overflow";
+  return std::to_string(d / 1000);
+}
+
 std::string head(const pp_msg_MessageHeader& h, const char* key_name, const char* key) {
   std::ostringstream os;
   os << key_name << '=' << key << " seq=" << h.seq << " src=" << h.source_id;
@@ -258,7 +277,7 @@ std::string summary_of(const pp_msg_PatchFeatures& s) {
   os << head(s.header, "cell", s.cell_id) << " frame=" << s.frame_seq << " encoder=" << s.encoder_id << " fp=" << std::hex
      << s.encoder_fingerprint << std::dec << ' ' << s.num_views << 'x' << s.grid_h << 'x' << s.grid_w << 'x'
      << s.token_dim << (s.dtype == pp_msg_TENSOR_DTYPE_F16 ? " f16" : " f32") << " encode="
-     << (s.encode_end_ns - s.encode_start_ns) / 1000 << " us" << (s.cls._length ? " +cls" : "")
+     << diff_us(s.encode_end_ns, s.encode_start_ns) << " us" << (s.cls._length ? " +cls" : "")
      << (s.pooled._length ? " +pooled" : "");
   return os.str();
 }
@@ -284,7 +303,7 @@ std::string summary_of(const pp_msg_ActionChunk& s) {
   os << head(s.header, "cell", s.cell_id) << " policy=" << s.policy_id << " epoch=" << s.epoch
      << " features=" << s.source_features_seq << ' ' << s.horizon << 'x' << s.action_dim
      << " space=" << static_cast<int>(s.action_space) << " dt=" << s.dt_ns / 1000 << " us t0-capture="
-     << (s.t0_ns - s.source_capture_ns) / 1000 << " us";
+     << diff_us(s.t0_ns, s.source_capture_ns) << " us";
   return os.str();
 }
 std::string summary_of(const pp_msg_EmergencyStop& s) {
