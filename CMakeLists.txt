@@ -6,6 +6,7 @@ option(PP_NATIVE "Compile for this CPU (-march=native); the benchmark build turn
 option(PP_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(PP_FASTDDS_INTEROP "Build the Fast DDS interoperability check when fastddsgen and Fast DDS are installed" ON)
 option(PP_WERROR "Treat warnings as errors" OFF)
+option(PP_FUZZ "Build tests/fuzz with libFuzzer (clang; tools/fuzz.sh)" OFF)
 set(PP_CUDA AUTO CACHE STRING "CUDA backend (pp::engine): AUTO = when nvcc is found, ON = required, OFF = never")
 set_property(CACHE PP_CUDA PROPERTY STRINGS AUTO ON OFF)
 option(PP_ENGINE_ONLY "Build only pp::util, pp::engine and the CUDA parity tests (pp_cuda_tests): for a GPU host without the DDS / protobuf / OpenCV stack" OFF)
@@ -85,6 +86,32 @@ if(PP_NATIVE)
   add_compile_options(-march=native)
 endif()
 
+# Sanitizer builds (docs/SAFETY.md, "Sanitizers"): PP_SANITIZE=address,undefined
+# or thread, for the whole build (C and C++; configure with -DPP_CUDA=OFF).
+# Undefined behaviour aborts (no recovery), so a test that reaches it fails.
+# Run-time options and the named suppressions of third-party reports:
+# tests/sanitizers/ (tools/sanitize.sh sets them).
+set(PP_SANITIZE "" CACHE STRING "Sanitizers: empty, address,undefined, address, undefined or thread")
+if(PP_SANITIZE)
+  if(NOT PP_SANITIZE MATCHES "^(address|undefined|address,undefined|undefined,address|thread)$")
+    message(FATAL_ERROR "PP_SANITIZE must be address,undefined, address, undefined or thread, not '${PP_SANITIZE}'")
+  endif()
+  set(pp_san_flags -fsanitize=${PP_SANITIZE} -fno-omit-frame-pointer -g)
+  if(PP_SANITIZE MATCHES "undefined")
+    list(APPEND pp_san_flags -fno-sanitize-recover=undefined)
+  endif()
+  add_compile_options("$<$<COMPILE_LANGUAGE:C,CXX>:${pp_san_flags}>")
+  add_link_options(-fsanitize=${PP_SANITIZE})
+  message(STATUS "Sanitizers: ${PP_SANITIZE}")
+endif()
+
+if(PP_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "PP_FUZZ=ON needs clang (libFuzzer): CC=clang CXX=clang++ cmake ... (tools/fuzz.sh does this)")
+  endif()
+  add_compile_options("$<$<COMPILE_LANGUAGE:C,CXX>:-fsanitize=fuzzer-no-link>")
+endif()
+
 # ---------------------------------------------------------------- packages
 find_package(Threads REQUIRED)
 set(PP_SOURCE_DIR ${CMAKE_CURRENT_SOURCE_DIR})
@@ -130,4 +157,6 @@ add_subdirectory(tools)      # ppctl, the loopback demo, benchmarks
 if(PP_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
+elseif(PP_FUZZ)
+  add_subdirectory(tests/fuzz)
 endif()

@@ -6,6 +6,7 @@ include(GoogleTest)
 if(PP_FASTDDS_INTEROP)
   add_subdirectory(interop)
 endif()
+add_subdirectory(fuzz)  # fuzz targets; here they replay the committed corpora (Fuzz.*)
 
 add_executable(pp_test_peer peer.cpp)
 target_link_libraries(pp_test_peer PRIVATE pp_tool_common)

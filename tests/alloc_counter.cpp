@@ -2,6 +2,10 @@
 // counting is switched on: the executable's malloc family interposes the C
 // library's for every shared library (OpenBLAS, libgomp, libstdc++, ...),
 // so allocations inside them are seen too. Pass-through otherwise.
+//
+// Under AddressSanitizer the sanitizer owns malloc (an interposer of our own
+// runs during its initialisation and crashes), so there the counter uses the
+// sanitizer's allocation hooks instead, which see the same allocations.
 
 #include "alloc_counter.hpp"
 
@@ -9,6 +13,22 @@
 #include <cerrno>
 #include <cstddef>
 
+#if defined(__SANITIZE_ADDRESS__)
+#define PP_ALLOC_COUNTER_HOOKS 1
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer)
+#define PP_ALLOC_COUNTER_HOOKS 1
+#endif
+#endif
+
+#ifdef PP_ALLOC_COUNTER_HOOKS
+// From the sanitizer runtime (sanitizer/allocator_interface.h, which GCC does
+// not install): called on every allocation and free.
+extern "C" int __sanitizer_install_malloc_and_free_hooks(void (*malloc_hook)(const volatile void*, size_t),
+                                                          void (*free_hook)(const volatile void*));
+#endif
+
+#ifndef PP_ALLOC_COUNTER_HOOKS
 extern "C" {
 void* __libc_malloc(size_t);
 void* __libc_calloc(size_t, size_t);
@@ -16,6 +36,7 @@ void* __libc_realloc(void*, size_t);
 void* __libc_memalign(size_t, size_t);
 void __libc_free(void*);
 }
+#endif
 
 namespace {
 std::atomic<bool> g_on{false};
@@ -25,6 +46,14 @@ inline void note() {
 }
 }  // namespace
 
+#ifdef PP_ALLOC_COUNTER_HOOKS
+namespace {
+void on_malloc(const volatile void*, size_t) { note(); }
+void on_free(const volatile void*) {}
+// Installed before main: counting is off until start().
+const int g_hooks_installed = __sanitizer_install_malloc_and_free_hooks(on_malloc, on_free);
+}  // namespace
+#else
 extern "C" {
 void* malloc(size_t n) {
   note();
@@ -55,6 +84,7 @@ int posix_memalign(void** out, size_t align, size_t n) {
   return 0;
 }
 }
+#endif
 
 namespace pp::test {
 void AllocCounter::start() noexcept {

@@ -1,7 +1,9 @@
 #include "pp/franka_bridge/chunk_gate.hpp"
 
 #include <algorithm>
+#include <climits>
 #include <cmath>
+#include <cstdint>
 
 #include "pp/franka_bridge/kinematics.hpp"
 
@@ -35,6 +37,14 @@ void ChunkGate::reset() noexcept {
 namespace {
 constexpr double kWorkspaceTolerance = 0.01;          // m, on the final joint targets
 constexpr int64_t kProducerQuietNs = 1'000'000'000;   // before another producer is accepted
+
+// Bounds around now saturate at the ends of int64 (now is our clock, but a
+// chunk's stamps may be anything; found by tests/fuzz, messages target).
+int64_t sat_add(int64_t a, int64_t b) noexcept {
+  int64_t r = 0;
+  if (!__builtin_add_overflow(a, b, &r)) return r;
+  return b > 0 ? INT64_MAX : INT64_MIN;
+}
 
 // R(rotvec) * R(pose), positions untouched.
 Pose rotate(const Pose& p, const Vec3& rv) {
@@ -102,19 +112,19 @@ Rejection ChunkGate::admit(const pp_msg_ActionChunk& c, const Snapshot& now, int
   }
   // Time: fresh, not from the future, something left to execute. (Bounds
   // are applied to now, never by subtracting untrusted stamps.)
-  if (c.source_capture_ns > now_ns + cfg_.max_future_ns || c.t0_ns > now_ns + cfg_.max_future_ns) {
-    return reject(Rejection::kFuture, std::string(c.source_capture_ns > now_ns + cfg_.max_future_ns ? "source capture"
-                                                                                                    : "t0") +
+  const int64_t latest = sat_add(now_ns, cfg_.max_future_ns);
+  if (c.source_capture_ns > latest || c.t0_ns > latest) {
+    return reject(Rejection::kFuture, std::string(c.source_capture_ns > latest ? "source capture" : "t0") +
                                           " more than " + std::to_string(cfg_.max_future_ns / 1'000'000) +
                                           " ms in the future (clocks not synchronised?)");
   }
-  if (c.source_capture_ns < now_ns - cfg_.max_age_ns) {
-    const int64_t age = now_ns - std::max(c.source_capture_ns, now_ns - int64_t{1'000'000'000'000'000});
+  if (c.source_capture_ns < sat_add(now_ns, -cfg_.max_age_ns)) {
+    const int64_t age = now_ns - std::max(c.source_capture_ns, sat_add(now_ns, -int64_t{1'000'000'000'000'000}));
     return reject(Rejection::kStale, "source capture " + std::to_string(age / 1'000'000) + " ms old, max " +
                                          std::to_string(cfg_.max_age_ns / 1'000'000) + " ms");
   }
-  const int64_t t_last = c.t0_ns + static_cast<int64_t>(c.horizon - 1) * c.dt_ns;
-  if (t_last < now_ns + cfg_.margin_ns) {
+  const int64_t t_last = sat_add(c.t0_ns, static_cast<int64_t>(c.horizon - 1) * c.dt_ns);
+  if (t_last < sat_add(now_ns, cfg_.margin_ns)) {
     return reject(Rejection::kStale, "every step is due before now + execution margin");
   }
 

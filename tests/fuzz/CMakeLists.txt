@@ -1,0 +1,30 @@
+# Fuzz targets (tests/fuzz/README.md). Each target is built one of two ways:
+#  - PP_FUZZ=ON (clang): linked with libFuzzer; tools/fuzz.sh runs them;
+#  - otherwise: linked with replay_main.cpp; ctest (Fuzz.*) runs every
+#    committed corpus entry, so a fixed finding stays fixed in every build.
+set(pp_fuzz_targets safetensors json_configs textproto messages)
+set(pp_fuzz_libs_safetensors pp::engine)
+set(pp_fuzz_libs_json_configs pp::models pp::vision pp::engine)
+set(pp_fuzz_libs_textproto pp::config pp::camera_encoder_config pp::policy_trunk_config pp::franka_bridge_config)
+set(pp_fuzz_libs_messages pp::msgs pp::franka_bridge)
+
+add_library(pp_fuzz_support STATIC fuzz_support.cpp)
+target_link_libraries(pp_fuzz_support PRIVATE pp::warnings)
+foreach(t ${pp_fuzz_targets})
+  if(PP_FUZZ)
+    add_executable(pp_fuzz_${t} fuzz_${t}.cpp)
+    target_link_options(pp_fuzz_${t} PRIVATE -fsanitize=fuzzer)
+  else()
+    add_executable(pp_fuzz_${t} fuzz_${t}.cpp replay_main.cpp)
+    add_test(NAME Fuzz.CorpusReplays_${t} COMMAND pp_fuzz_${t} ${CMAKE_CURRENT_SOURCE_DIR}/corpus/${t})
+    set_tests_properties(Fuzz.CorpusReplays_${t} PROPERTIES TIMEOUT 120)
+  endif()
+  target_link_libraries(pp_fuzz_${t} PRIVATE pp_fuzz_support ${pp_fuzz_libs_${t}} pp::warnings)
+  set_target_properties(pp_fuzz_${t} PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/fuzz)
+endforeach()
+if(NOT PP_FUZZ)
+  add_executable(pp_fuzz_make_message_seeds make_message_seeds.cpp)
+  target_link_libraries(pp_fuzz_make_message_seeds PRIVATE pp::msgs pp::warnings)
+  set_target_properties(pp_fuzz_make_message_seeds PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/fuzz)
+endif()
+add_custom_target(pp_fuzz_all DEPENDS pp_fuzz_safetensors pp_fuzz_json_configs pp_fuzz_textproto pp_fuzz_messages)
