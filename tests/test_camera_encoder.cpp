@@ -373,11 +373,15 @@ status_period_s: 0.3
 }  // namespace
 
 namespace {
-// The hot-swap tests' service: one synthetic camera, the register model first.
+// The hot-swap tests' service: one synthetic camera, the register model
+// first; swaps may load from the goldens, the encoder fixtures and `dir`.
 std::string write_swap_config(const std::string& dir, const pp::dds::ParticipantOptions& opts) {
   return write_config(dir, opts, R"(
 cameras { id: "cam0" width: 320 height: 240 fps: 30 seed: 1 }
 encoder { model_dir: ")" + shared_golden("dinov2_tiny_reg4") + R"(" threads: 1 }
+swap_model_roots: ")" + shared_golden("") + R"("
+swap_model_roots: ")" + pp::test::source_dir() + R"(/tests/data/encoders"
+swap_model_roots: ")" + dir + R"("
 rate_hz: 20
 status_period_s: 0.2
 )");
@@ -428,12 +432,29 @@ TEST(CameraEncoder, HotSwapsTheEncoderAtAFrameBoundary) {
       ws, [&] { return !seen.empty() && seen.back().encoder == "dinov2_tiny_swiglu" && seen.size() >= 8; },
       10 * pp::kNsPerS));
   // A swap that cannot load: reported as failed, the current model keeps serving.
-  ASSERT_EQ(pp::test::ppctl(opts, "encoder swap --target enc_test --model " + dir +
-                                      "/no-such-model --timeout-s 30",
+  std::filesystem::create_directories(dir + "/broken-model");
+  std::ofstream(dir + "/broken-model/config.json") << "{\"model_type\": \"dinov2\", \"hidden_size\": 1e999}";
+  ASSERT_EQ(pp::test::ppctl(opts, "encoder swap --target enc_test --model " + dir + "/broken-model --timeout-s 30", &out), 1)
+      << out;
+  EXPECT_NE(out.find("failed; still serving dinov2_tiny_swiglu"), std::string::npos) << out;
+  // Outside swap_model_roots, or not a folder: rejected before anything loads
+  // (issue 20: any participant could point the encoder at any folder).
+  const std::string outside = pp::test::temp_dir();
+  std::filesystem::create_directories(outside + "/dinov2_tiny_reg4");
+  ASSERT_EQ(pp::test::ppctl(opts, "encoder swap --target enc_test --model " + outside + "/dinov2_tiny_reg4 --timeout-s 30", &out),
+            1)
+      << out;
+  EXPECT_NE(out.find("is outside swap_model_roots"), std::string::npos) << out;
+  ASSERT_EQ(pp::test::ppctl(opts, "encoder swap --target enc_test --model " + dir + "/../" +
+                                      std::filesystem::path(outside).filename().string() + "/dinov2_tiny_reg4 --timeout-s 30",
                                   &out),
             1)
       << out;
-  EXPECT_NE(out.find("failed; still serving dinov2_tiny_swiglu"), std::string::npos) << out;
+  EXPECT_NE(out.find("is outside swap_model_roots"), std::string::npos) << "'..' leads out of no root: " << out;
+  ASSERT_EQ(pp::test::ppctl(opts, "encoder swap --target enc_test --model " + dir + "/no-such-model --timeout-s 30", &out), 1)
+      << out;
+  EXPECT_NE(out.find("is not an existing folder"), std::string::npos) << out;
+  std::filesystem::remove_all(outside);
   // Nothing pending: a cancel is answered (rejected) at once.
   EXPECT_EQ(pp::test::ppctl(opts, "encoder cancel --target enc_test --timeout-s 20", &out),
             1)

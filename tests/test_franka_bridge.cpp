@@ -17,6 +17,7 @@
 #include "pp/dds/waitset.hpp"
 #include "pp/franka_bridge/chunk_gate.hpp"
 #include "pp/franka_bridge/controller.hpp"
+#include "pp/franka_bridge/estop_latch.hpp"
 #include "pp/franka_bridge/kinematics.hpp"
 #include "pp/franka_bridge/sim_franka.hpp"
 #include "pp/msgs/sample.hpp"
@@ -795,6 +796,23 @@ TEST(FrankaBridge, DrivesSimFrankaFromPublishedChunksAndHoldsWhenTheyStop) {
   EXPECT_NEAR(last.q_rad[0], held, 1e-6);
   EXPECT_EQ(counters["safety_violations"], 0u);
 
+  // Only the source that engaged the stop releases it (issue 20: another
+  // participant's release used to have the arm moving 7 ms later).
+  pp::msgs::set_header(e.header, "intruder@laptop", 1, pp::wall_ns());
+  e.engaged = false;
+  pp::msgs::set_string(e.reason, "let me drive");
+  ASSERT_EQ(estop.write(e), pp::dds::Status::kOk);
+  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return counters["estop_releases_refused"] >= 1; }, 3 * pp::kNsPerS));
+  send(0.0, 8);
+  pp::test::dispatch_until(ws, [] { return false; }, 500 * kMs);
+  EXPECT_EQ(last.control_mode, pp_msg_CONTROL_MODE_EMERGENCY_STOP);
+  EXPECT_NEAR(last.q_rad[0], held, 1e-6);
+  pp::msgs::set_header(e.header, "test", 2, pp::wall_ns());
+  pp::msgs::set_string(e.reason, "test over");
+  ASSERT_EQ(estop.write(e), pp::dds::Status::kOk);
+  EXPECT_TRUE(pp::test::dispatch_until(ws, [&] { return last.control_mode != pp_msg_CONTROL_MODE_EMERGENCY_STOP; },
+                                       3 * pp::kNsPerS));
+
   svc.signal(SIGTERM);
   ASSERT_TRUE(svc.wait_for(10000));
   EXPECT_EQ(svc.exit_code(), 0);
@@ -908,4 +926,199 @@ TEST(Watchdog, EmergencyStopPulseBetweenCyclesStillStops) {
   EXPECT_EQ(c.mode(), BridgeMode::kHold);
   EXPECT_EQ(sim.violations(), 0u);
 }
+}  // namespace
+
+namespace {
+
+using pp::franka_bridge::EstopLatch;
+
+TEST(EstopLatch, OnlyHoldersReleaseAndOverridesAreExplicit) {
+  using O = EstopLatch::Outcome;
+  EstopLatch l({"supervisor@console"});
+  EXPECT_EQ(l.apply("operator@console", false), O::kNotEngaged);
+  EXPECT_EQ(l.apply("operator@console", true), O::kEngaged);
+  EXPECT_TRUE(l.engaged());
+  // Another participant cannot release it (issue 20: intruder@laptop did).
+  EXPECT_EQ(l.apply("intruder@laptop", false), O::kRefused);
+  EXPECT_TRUE(l.engaged());
+  EXPECT_EQ(l.releases_refused(), 1u);
+  // Two holders: both must release.
+  EXPECT_EQ(l.apply("teleop@pendant", true), O::kHoldAdded);
+  EXPECT_EQ(l.apply("operator@console", true), O::kHoldAdded);
+  EXPECT_EQ(l.holders().size(), 2u);
+  EXPECT_EQ(l.apply("operator@console", false), O::kStillHeld);
+  EXPECT_TRUE(l.engaged());
+  EXPECT_EQ(l.apply("teleop@pendant", false), O::kReleased);
+  EXPECT_FALSE(l.engaged());
+  // The override operator lifts every hold, and says whose.
+  l.apply("operator@console", true);
+  l.apply("teleop@pendant", true);
+  EXPECT_EQ(l.apply("supervisor@console", false), O::kOverridden);
+  EXPECT_FALSE(l.engaged());
+  EXPECT_EQ(l.overridden(), (std::vector<std::string>{"operator@console", "teleop@pendant"}));
+  EXPECT_EQ(l.overrides(), 1u);
+  // Engaging needs no authority: anyone may stop the robot.
+  EXPECT_EQ(l.apply("intruder@laptop", true), O::kEngaged);
+}
+
+}  // namespace
+
+namespace {
+
+TEST(ChunkGate, ProducerAllowListAndOperatorTakeover) {
+  SimFranka sim(stepped());
+  ControllerConfig cc;
+  Controller ctl(cc, sim.read());
+  const Joints q0 = sim.read().q;
+  std::vector<float> good;
+  for (int k = 0; k < 5; ++k) {
+    for (double v : q0) good.push_back(static_cast<float>(v));
+    good.push_back(0.04f);
+  }
+  Plan plan;
+  std::string why;
+  int64_t now = sim.now_ns();
+  auto from = [&](const char* src, uint64_t seq) {
+    pp_msg_ActionChunk c = chunk(good, pp_msg_ACTION_SPACE_JOINT_POSITION, 5, 8, now, 100 * kMs, seq);
+    pp::msgs::set_string(c.header.source_id, src);
+    return c;
+  };
+  GateConfig gc;
+  gc.allowed_sources = {"policy_trunk", "policy_trunk_b"};
+  gc.takeover_needs_operator = true;
+  ChunkGate gate(gc);
+  auto admit = [&](const pp_msg_ActionChunk& c) { return gate.admit(c, ctl.snapshot(), now, plan, why); };
+  EXPECT_EQ(admit(from("intruder@laptop", 1)), Rejection::kProducer);
+  EXPECT_NE(why.find("not one of producer_source_ids"), std::string::npos) << why;
+  EXPECT_EQ(admit(from("policy_trunk", 1)), Rejection::kNone) << why;
+  EXPECT_EQ(gate.producer(), "policy_trunk");
+  // Quiet for 5 s: with operator takeover another producer still waits.
+  now += 5000 * kMs;
+  EXPECT_EQ(admit(from("policy_trunk_b", 1)), Rejection::kProducer);
+  EXPECT_NE(why.find("holds the lock"), std::string::npos) << why;
+  // Liveliness lost: the same producer may start over, no other one.
+  gate.reset();
+  EXPECT_EQ(admit(from("policy_trunk_b", 1)), Rejection::kProducer);
+  EXPECT_EQ(admit(from("policy_trunk", 1)), Rejection::kNone) << why;
+  // The operator's action (an emergency stop released) hands the lock on.
+  gate.unlock_producer();
+  EXPECT_EQ(admit(from("policy_trunk_b", 7)), Rejection::kNone) << why;
+  EXPECT_EQ(gate.producer(), "policy_trunk_b");
+  EXPECT_EQ(admit(from("policy_trunk", 2)), Rejection::kProducer);
+  EXPECT_EQ(gate.rejected(Rejection::kProducer), 4u);
+
+  // The default (after quiet): another producer after 1 s.
+  GateConfig quiet;
+  ChunkGate q(quiet);
+  now = sim.now_ns();
+  EXPECT_EQ(q.admit(from("a", 1), ctl.snapshot(), now, plan, why), Rejection::kNone) << why;
+  EXPECT_EQ(q.admit(from("b", 1), ctl.snapshot(), now, plan, why), Rejection::kOrder);
+  now += 1500 * kMs;
+  EXPECT_EQ(q.admit(from("b", 1), ctl.snapshot(), now, plan, why), Rejection::kNone) << why;
+}
+
+}  // namespace
+
+namespace {
+
+// The bridge's producer rules over DDS (issue 20: an independent
+// publisher's chunks were executed once the trunk had been quiet for 1 s).
+TEST(FrankaBridge, OnlyConfiguredProducersDriveAndTakeoverNeedsTheOperator) {
+  auto opts = pp::test::isolated();
+  const std::string dir = pp::test::temp_dir();
+  const std::string cfg = bridge_config(
+      dir, opts, "producer_source_ids: \"policy_trunk\"\nproducer_source_ids: \"policy_trunk_b\"\nproducer_takeover: OPERATOR\n");
+  pp::dds::Participant part(opts);
+  pp::dds::QosSpec cq = pp::dds::profile("chunks");
+  cq.deadline_ns = 400 * kMs;
+  cq.lease_ns = 1000 * kMs;
+  pp::dds::Writer<pp_msg_ActionChunk> chunks(part, cq);
+  pp::dds::Writer<pp_msg_EmergencyStop> estop(part);
+  pp::dds::Reader<pp_msg_RobotState> state(part);
+  pp::dds::Reader<pp_msg_ServiceStatus> status(part);
+  pp::dds::WaitSet ws(part);
+  pp_msg_RobotState last{};
+  bool have_state = false;
+  ws.on_data(state, [&] {
+    state.take_each([&](const pp_msg_RobotState& s, const dds_sample_info_t&) {
+      if (std::string(s.cell_id) != "cell5") return;
+      last = s;
+      have_state = true;
+    });
+  });
+  std::map<std::string, uint64_t> counters;
+  ws.on_data(status, [&] {
+    status.take_each([&](const pp_msg_ServiceStatus& s, const dds_sample_info_t&) {
+      if (std::string(s.service_kind) != "franka_bridge") return;
+      for (uint32_t i = 0; i < s.counters._length; ++i) counters[s.counters._buffer[i].name] = s.counters._buffer[i].value;
+    });
+  });
+  pp::ChildProcess svc({PP_TEST_FRANKA_BRIDGE, "--config", cfg}, dir + "/log.txt");
+  ASSERT_TRUE(chunks.wait_for_readers(1, 30 * pp::kNsPerS)) << "bridge did not start; log " << dir << "/log.txt";
+  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return have_state; }, 10 * pp::kNsPerS));
+  double q0[7];
+  std::copy(last.q_rad, last.q_rad + 7, q0);
+  std::map<std::string, uint64_t> seqs;
+  auto send = [&](const char* source, double offset) {
+    std::vector<float> a;
+    for (int k = 0; k < 10; ++k) {
+      for (int j = 0; j < 7; ++j) a.push_back(static_cast<float>(q0[j] + (j == 0 ? offset : 0.0)));
+      a.push_back(0.04f);
+    }
+    const int64_t now = pp::wall_ns();
+    pp_msg_ActionChunk c{};
+    pp::msgs::set_header(c.header, source, ++seqs[source], now);
+    pp::msgs::set_string(c.cell_id, "cell5");
+    pp::msgs::set_string(c.policy_id, "test");
+    c.epoch = 1;
+    c.source_capture_ns = c.t0_ns = now;
+    c.dt_ns = 50 * kMs;
+    c.horizon = 10;
+    c.action_dim = 8;
+    c.action_space = pp_msg_ACTION_SPACE_JOINT_POSITION;
+    pp::msgs::borrow(c.payload, a.data(), a.size());
+    ASSERT_EQ(chunks.write(c), pp::dds::Status::kOk);
+  };
+  auto wait_counter = [&](const char* name, uint64_t at_least) {
+    return pp::test::dispatch_until(ws, [&] { return counters[name] >= at_least; }, 5 * pp::kNsPerS);
+  };
+  // A source outside producer_source_ids is never executed.
+  for (int i = 0; i < 5; ++i) send("intruder@laptop", 0.1);
+  ASSERT_TRUE(wait_counter("chunks_rejected_producer", 5));
+  EXPECT_EQ(counters["chunks_accepted"], 0u);
+  EXPECT_EQ(last.active_chunk_seq, 0u);
+  // The trunk drives; then falls quiet for 1.5 s; the second trunk is still refused.
+  for (int i = 0; i < 3; ++i) {
+    send("policy_trunk", 0.05);
+    pp::test::dispatch_until(ws, [] { return false; }, 100 * kMs);
+  }
+  ASSERT_TRUE(wait_counter("chunks_accepted", 3));
+  pp::test::dispatch_until(ws, [] { return false; }, 1500 * kMs);
+  send("policy_trunk_b", 0.0);
+  ASSERT_TRUE(wait_counter("chunks_rejected_producer", 6));
+  EXPECT_EQ(counters["chunks_accepted"], 3u);
+  // The operator's action: an emergency stop engaged and released hands the lock on.
+  pp_msg_EmergencyStop e{};
+  pp::msgs::set_header(e.header, "operator@console", 1, pp::wall_ns());
+  pp::msgs::set_string(e.cell_id, "cell5");
+  pp::msgs::set_string(e.reason, "handover to policy_trunk_b");
+  e.engaged = true;
+  ASSERT_EQ(estop.write(e), pp::dds::Status::kOk);
+  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return last.control_mode == pp_msg_CONTROL_MODE_EMERGENCY_STOP; },
+                                       3 * pp::kNsPerS));
+  pp::msgs::set_header(e.header, "operator@console", 2, pp::wall_ns());
+  e.engaged = false;
+  ASSERT_EQ(estop.write(e), pp::dds::Status::kOk);
+  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return last.control_mode != pp_msg_CONTROL_MODE_EMERGENCY_STOP; },
+                                       3 * pp::kNsPerS));
+  send("policy_trunk_b", 0.0);
+  ASSERT_TRUE(wait_counter("chunks_accepted", 4));
+  send("policy_trunk", 0.05);
+  ASSERT_TRUE(wait_counter("chunks_rejected_producer", 7));
+  EXPECT_EQ(counters["safety_violations"], 0u);
+  svc.signal(SIGTERM);
+  ASSERT_TRUE(svc.wait_for(10000));
+  EXPECT_EQ(svc.exit_code(), 0);
+}
+
 }  // namespace

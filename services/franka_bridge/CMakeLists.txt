@@ -5,7 +5,7 @@ add_subdirectory(config)   # pp::franka_bridge_config: schema of deploy/franka_b
 # found; ON: required; OFF: never).
 set(PP_LIBFRANKA AUTO CACHE STRING "Build the libfranka robot backend: AUTO, ON or OFF")
 find_package(Eigen3 REQUIRED NO_MODULE)
-add_library(pp_franka_bridge STATIC src/kinematics.cpp src/controller.cpp src/sim_franka.cpp src/chunk_gate.cpp
+add_library(pp_franka_bridge STATIC src/kinematics.cpp src/controller.cpp src/sim_franka.cpp src/chunk_gate.cpp src/estop_latch.cpp
   src/sim_world_backend.cpp src/service.cpp)
 add_library(pp::franka_bridge ALIAS pp_franka_bridge)
 target_include_directories(pp_franka_bridge PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)

@@ -138,6 +138,21 @@ bool is_numeric(const gp::FieldDescriptor* f) {
   }
 }
 
+// `v` relative to `base_dir` (when relative), made canonical; false when it
+// does not exist (`*out` is then the path that was looked for).
+bool resolve_path(const std::string& v, const std::string& base_dir, std::string* out) {
+  fs::path p(v);
+  if (p.is_relative() && !base_dir.empty()) p = fs::path(base_dir) / p;
+  std::error_code ec;
+  if (!fs::exists(p, ec)) {
+    *out = p.string();
+    return false;
+  }
+  fs::path canonical = fs::weakly_canonical(p, ec);
+  *out = ec ? p.string() : canonical.string();
+  return true;
+}
+
 void validate_message(gp::Message& msg, const std::string& prefix, const std::string& base_dir,
                       std::vector<std::string>& errors) {
   const gp::Descriptor* d = msg.GetDescriptor();
@@ -162,6 +177,17 @@ void validate_message(gp::Message& msg, const std::string& prefix, const std::st
           double v = numeric_value(msg, f, k);
           if (rule.has_min() && v < rule.min()) errors.push_back(item + ": expected >= " + number_text(rule.min()) + ", got " + number_text(v));
           if (rule.has_max() && v > rule.max()) errors.push_back(item + ": expected <= " + number_text(rule.max()) + ", got " + number_text(v));
+        } else if (has_rule && f->cpp_type() == gp::FieldDescriptor::CPPTYPE_STRING) {
+          std::string v = r->GetRepeatedString(msg, f, k);
+          if (rule.nonempty() && v.empty()) errors.push_back(item + ": expected a non-empty string, got \"\"");
+          if (rule.path() && !v.empty()) {
+            std::string resolved;
+            if (resolve_path(v, base_dir, &resolved)) {
+              r->SetRepeatedString(&msg, f, k, resolved);
+            } else {
+              errors.push_back(item + ": expected an existing path, got \"" + v + "\" (resolved to " + resolved + ")");
+            }
+          }
         }
       }
       continue;
@@ -190,14 +216,11 @@ void validate_message(gp::Message& msg, const std::string& prefix, const std::st
       std::string v = r->GetString(msg, f);
       if (rule.nonempty() && v.empty()) errors.push_back(name + ": expected a non-empty string, got \"\"");
       if (rule.path() && !v.empty()) {
-        fs::path p(v);
-        if (p.is_relative() && !base_dir.empty()) p = fs::path(base_dir) / p;
-        std::error_code ec;
-        if (!fs::exists(p, ec)) {
-          errors.push_back(name + ": expected an existing path, got \"" + v + "\" (resolved to " + p.string() + ")");
+        std::string resolved;
+        if (resolve_path(v, base_dir, &resolved)) {
+          r->SetString(&msg, f, resolved);
         } else {
-          fs::path canonical = fs::weakly_canonical(p, ec);
-          r->SetString(&msg, f, ec ? p.string() : canonical.string());
+          errors.push_back(name + ": expected an existing path, got \"" + v + "\" (resolved to " + resolved + ")");
         }
       }
     }

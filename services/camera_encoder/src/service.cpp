@@ -14,6 +14,7 @@
 #include <thread>
 
 #include "pp/camera_encoder/camera.hpp"
+#include "pp/camera_encoder/model_roots.hpp"
 #include "pp/dds/endpoint.hpp"
 #include "pp/dds/waitset.hpp"
 #include "pp/engine/backend.hpp"
@@ -283,8 +284,13 @@ struct EncoderService::Impl {
   uint64_t batches = 0, views_encoded = 0, largest_batch = 0, partial_batches = 0;
   std::string last_problem;
   service::StatusReport report;
+  ModelRoots swap_roots;  // where a swap may load from (swap_model_roots)
   explicit Impl(const config::CameraEncoderConfig& c)
-      : cfg(c), report(c.identity().service_id(), "camera_encoder", c.identity().cell_id()) {}
+      : cfg(c), report(c.identity().service_id(), "camera_encoder", c.identity().cell_id()), swap_roots(roots_of(c)) {}
+  static std::vector<std::string> roots_of(const config::CameraEncoderConfig& c) {
+    if (c.swap_model_roots_size() > 0) return {c.swap_model_roots().begin(), c.swap_model_roots().end()};
+    return {std::filesystem::path(c.encoder().model_dir()).lexically_normal().parent_path().string()};
+  }
   ~Impl() {
     if (loader.joinable()) loader.join();
   }
@@ -433,6 +439,13 @@ void EncoderService::Impl::on_command(const pp_msg_EncoderCommand& c) {
         last_message = cancelled ? "the cancelled load of " + pending_id + " is still finishing; try again"
                                  : "a swap to " + pending_id + " is in progress (cancel it first)";
         spdlog::warn("encoder command {}: {}", c.command_id, last_message);
+        break;
+      }
+      std::string resolved, outside;
+      if (!swap_roots.allows(c.model_dir, &resolved, &outside)) {
+        last_result = pp_msg_COMMAND_RESULT_REJECTED;
+        last_message = outside;
+        spdlog::warn("encoder command {} from '{}' rejected: {}", c.command_id, c.header.source_id, outside);
         break;
       }
       const std::string id = models::encoder_id_of(c.model_dir);

@@ -21,13 +21,18 @@ const char* to_string(Rejection r) noexcept {
     case Rejection::kEpoch: return "epoch";
     case Rejection::kOrder: return "order";
     case Rejection::kIk: return "ik";
+    case Rejection::kProducer: return "producer";
     case Rejection::kCount: break;
   }
   return "?";
 }
 
 void ChunkGate::reset() noexcept {
-  source_.clear();
+  if (cfg_.takeover_needs_operator) {
+    restart_pending_ = true;  // the holder may start over; nobody else gets the lock
+  } else {
+    source_.clear();
+  }
   last_seq_ = 0;
   last_capture_ns_ = 0;
   last_accept_ns_ = 0;
@@ -69,15 +74,27 @@ Rejection ChunkGate::admit(const pp_msg_ActionChunk& c, const Snapshot& now, int
     return reject(Rejection::kPolicy, "policy '" + std::string(c.policy_id) + "', expected '" +
                                           cfg_.expected_policy_id + "'");
   }
+  if (!cfg_.allowed_sources.empty() &&
+      std::find(cfg_.allowed_sources.begin(), cfg_.allowed_sources.end(), src) == cfg_.allowed_sources.end()) {
+    return reject(Rejection::kProducer, "producer '" + src + "' is not one of producer_source_ids");
+  }
   // Ordering per producer. One producer at a time: another one is accepted
   // once the current one has been quiet for kProducerQuietNs (or after
-  // reset(): liveliness lost). A producer that restarted counts from 1
-  // again, or at least sends newer captures than before.
-  bool restart = source_.empty();
+  // reset(): liveliness lost), or with takeover_needs_operator only after
+  // unlock_producer(). A producer that restarted counts from 1 again, or at
+  // least sends newer captures than before.
+  bool restart = source_.empty() || unlocked_;
   if (!restart && src != source_) {
+    if (cfg_.takeover_needs_operator) {
+      return reject(Rejection::kProducer, "chunk from producer '" + src + "' while '" + source_ +
+                                              "' holds the lock (a takeover needs an operator: engage and release "
+                                              "the emergency stop)");
+    }
     if (now_ns - last_accept_ns_ < kProducerQuietNs) {
       return reject(Rejection::kOrder, "chunk from producer '" + src + "' while '" + source_ + "' is active");
     }
+    restart = true;
+  } else if (!restart && restart_pending_) {
     restart = true;
   } else if (!restart && c.header.seq <= last_seq_) {
     if (c.header.seq != 1 && c.source_capture_ns <= last_capture_ns_) {
@@ -224,6 +241,7 @@ Rejection ChunkGate::admit(const pp_msg_ActionChunk& c, const Snapshot& now, int
   last_capture_ns_ = c.source_capture_ns;
   last_accept_ns_ = now_ns;
   epoch_ = c.epoch;
+  unlocked_ = restart_pending_ = false;
   ++counts_[0];
   why.clear();
   return Rejection::kNone;

@@ -13,6 +13,7 @@
 #include "pp/dds/waitset.hpp"
 #include "pp/franka_bridge/chunk_gate.hpp"
 #include "pp/franka_bridge/controller.hpp"
+#include "pp/franka_bridge/estop_latch.hpp"
 #include "pp/franka_bridge/kinematics.hpp"
 #include "pp/franka_bridge/sim_franka.hpp"
 #include "pp/franka_bridge/sim_world_backend.hpp"
@@ -99,6 +100,7 @@ struct BridgeService::Impl {
   // The writer whose chunks are executing (publication handle), 0: none.
   dds_instance_handle_t producer = 0;
   bool estop_engaged = false;
+  std::unique_ptr<EstopLatch> estop;
   std::string last_problem, rt_report;
   Plan plan;  // reused: the gate fills it, submit() copies it
   RateMeter rate_chunks;
@@ -111,6 +113,44 @@ struct BridgeService::Impl {
     static log::RateLimiter limit(5 * kNsPerS);
     if (limit.admit(mono_ns())) spdlog::warn("{}", p);
     last_problem = std::move(p);
+  }
+
+  // One EmergencyStop sample of this cell, through the latch (who may release).
+  void on_estop(const pp_msg_EmergencyStop& e) {
+    const std::string src = e.header.source_id;
+    const auto outcome = estop->apply(src, e.engaged);
+    using O = EstopLatch::Outcome;
+    switch (outcome) {
+      case O::kEngaged: spdlog::warn("emergency stop ENGAGED by '{}': {}", src, e.reason); break;
+      case O::kHoldAdded: spdlog::warn("emergency stop also engaged by '{}': {}", src, e.reason); break;
+      case O::kReleased: spdlog::warn("emergency stop released by '{}': {}", src, e.reason); break;
+      case O::kStillHeld:
+        spdlog::warn("emergency stop: '{}' released its hold; still held by {}", src, holders_text());
+        break;
+      case O::kRefused:
+        problem("emergency stop release from '" + src + "' refused: held by " + holders_text() +
+                " (only a holder, or an override operator in estop_override_source_ids, may release)");
+        break;
+      case O::kOverridden: {
+        std::string lifted;
+        for (const auto& h : estop->overridden()) lifted += (lifted.empty() ? "'" : ", '") + h + "'";
+        spdlog::warn("emergency stop OVERRIDDEN by operator '{}' (lifted the holds of {}): {}", src, lifted, e.reason);
+        break;
+      }
+      case O::kNotEngaged: break;
+    }
+    if (estop->engaged() != estop_engaged) {
+      estop_engaged = estop->engaged();
+      controller->set_estop(estop_engaged);
+      // Releasing the stop is the operator's action that lets another
+      // producer take over (producer_takeover: OPERATOR).
+      if (!estop_engaged) gate->unlock_producer();
+    }
+  }
+  std::string holders_text() const {
+    std::string t;
+    for (const auto& h : estop->holders()) t += (t.empty() ? "'" : ", '") + h + "'";
+    return t;
   }
 
   // Chunks of other cells never get here: the reader's content filter drops
@@ -212,6 +252,8 @@ struct BridgeService::Impl {
     r.counter("deadline_missed", deadline_events);
     r.counter("liveliness_lost", liveliness_events);
     r.counter("emergency_stops", k.estops);
+    r.counter("estop_releases_refused", estop->releases_refused());
+    r.counter("estop_overrides", estop->overrides());
     r.counter("safety_violations", k.safety_violations);
     r.counter("workspace_stops", k.workspace_stops);
     r.counter("tcp_limit_stops", k.tcp_limit_stops);
@@ -292,10 +334,14 @@ BridgeService::BridgeService(const config::FrankaBridgeConfig& cfg) : impl_(std:
   m.controller = std::make_unique<Controller>(cc, m.backend->read());
   GateConfig gc;
   gc.expected_policy_id = cfg.expected_policy_id();
+  gc.allowed_sources.assign(cfg.producer_source_ids().begin(), cfg.producer_source_ids().end());
+  gc.takeover_needs_operator = cfg.producer_takeover() == config::FrankaBridgeConfig::OPERATOR;
   gc.max_age_ns = static_cast<int64_t>(cfg.max_chunk_age_ms() * 1e6);
   gc.margin_ns = cc.margin_ns;
   gc.workspace = cc.workspace;
   m.gate = std::make_unique<ChunkGate>(gc);
+  m.estop = std::make_unique<EstopLatch>(
+      std::vector<std::string>(m.cfg.estop_override_source_ids().begin(), m.cfg.estop_override_source_ids().end()));
 
   // The watchdog's deadline and lease on the chunk stream (a dds.qos
   // override for "chunks" wins).
@@ -383,11 +429,7 @@ int BridgeService::run() {
   ws.on_data(*m.estop_reader, [&] {
     m.estop_reader->take_each([&](const pp_msg_EmergencyStop& e, const dds_sample_info_t&) {
       if (m.cfg.identity().cell_id() != e.cell_id) return;
-      if (e.engaged != m.estop_engaged) {
-        spdlog::warn("emergency stop {}: {}", e.engaged ? "ENGAGED" : "released", e.reason);
-      }
-      m.estop_engaged = e.engaged;
-      m.controller->set_estop(e.engaged);
+      m.on_estop(e);
     });
   });
   ws.on_guard(*m.stop_guard, [&] { m.stop_guard->reset(); });

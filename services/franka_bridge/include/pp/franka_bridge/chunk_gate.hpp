@@ -8,6 +8,7 @@
 #include <array>
 #include <cstdint>
 #include <string>
+#include <vector>
 
 #include "patch_policy.h"
 #include "pp/franka_bridge/controller.hpp"
@@ -25,12 +26,21 @@ enum class Rejection : uint8_t {
   kEpoch,       ///< older epoch than the current one
   kOrder,       ///< duplicate or out-of-order sequence number
   kIk,          ///< an end-effector target the arm cannot reach
+  kProducer,    ///< a source not in allowed_sources, or another producer holds the lock (operator takeover)
   kCount
 };
 const char* to_string(Rejection r) noexcept;
 
 struct GateConfig {
   std::string expected_policy_id;  ///< empty: any
+  /// Producers (MessageHeader.source_id) whose chunks may be executed; empty: any.
+  std::vector<std::string> allowed_sources;
+  /// How another producer takes over from the one holding the lock. false:
+  /// once the holder has been quiet for 1 s, or at once after reset()
+  /// (liveliness lost). true: only after unlock_producer(), an operator's
+  /// action (the bridge calls it when an emergency stop is released);
+  /// reset() then lets the same producer start its sequence over, no other.
+  bool takeover_needs_operator = false;
   int64_t max_age_ns = 300'000'000;
   int64_t margin_ns = 10'000'000;
   int64_t max_future_ns = 2'000'000'000;
@@ -51,6 +61,11 @@ class ChunkGate {
   /// Forget the producer (liveliness lost: a restarted policy starts over,
   /// another producer may take over at once).
   void reset() noexcept;
+  /// Operator action: the next producer accepted takes the lock (any
+  /// producer in allowed_sources, the current one included).
+  void unlock_producer() noexcept { unlocked_ = true; }
+  /// The producer holding the lock ("" before the first chunk).
+  const std::string& producer() const noexcept { return source_; }
   uint64_t rejected(Rejection r) const noexcept { return counts_[static_cast<size_t>(r)]; }
   uint64_t accepted() const noexcept { return counts_[0]; }
 
@@ -60,6 +75,7 @@ class ChunkGate {
   uint64_t last_seq_ = 0;
   int64_t last_capture_ns_ = 0, last_accept_ns_ = 0;
   uint32_t epoch_ = 0;
+  bool unlocked_ = false, restart_pending_ = false;
   std::array<uint64_t, static_cast<size_t>(Rejection::kCount)> counts_{};
 };
 
