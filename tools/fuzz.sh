@@ -2,13 +2,14 @@
 # Fuzzes the readers of untrusted input with clang's libFuzzer under
 # AddressSanitizer and UndefinedBehaviorSanitizer (tests/fuzz/README.md).
 #
-#   tools/fuzz.sh [--seconds N] [--out DIR] [--build DIR] [TARGET...]
+#   tools/fuzz.sh [--seconds N | --runs N [--seed S]] [--out DIR] [--build DIR] [TARGET...]
 #
 # TARGET: safetensors json_configs textproto messages (default: all). Builds
 # DIR (default build-fuzz) with CC=clang CXX=clang++ -DPP_FUZZ=ON
 # -DPP_SANITIZE=address,undefined, then runs each target N seconds (default
 # 60) on a copy of its committed corpus (tests/fuzz/corpus/TARGET): the
-# committed corpus is never changed. Writes OUT (default /tmp/pp-fuzz):
+# committed corpus is never changed. --runs N --seed S instead: N inputs per
+# target with libFuzzer's seed S, the same inputs every time (what .ci/run does). Writes OUT (default /tmp/pp-fuzz):
 # corpus/TARGET (the grown corpus), TARGET.log, crash-* artifacts and
 # summary.md (runs, execs/s, coverage, corpus size, crashes). Exit 1 when a
 # target crashed, hung or leaked; the artifact names the input, and adding it
@@ -17,15 +18,19 @@ set -euo pipefail
 
 SRC="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 SECONDS_PER_TARGET=60
+RUNS=""
+SEED=""
 OUT=/tmp/pp-fuzz
 BUILD="$SRC/build-fuzz"
 TARGETS=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --seconds) SECONDS_PER_TARGET="$2"; shift 2 ;;
+    --runs) RUNS="$2"; shift 2 ;;
+    --seed) SEED="$2"; shift 2 ;;
     --out) OUT="$2"; shift 2 ;;
     --build) BUILD="$2"; shift 2 ;;
-    -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,19p' "$0"; exit 0 ;;
     -*) echo "fuzz.sh: unknown option $1" >&2; exit 2 ;;
     *) TARGETS+=("$1"); shift ;;
   esac
@@ -56,9 +61,16 @@ for t in "${TARGETS[@]}"; do
   mkdir -p "$OUT/corpus/$t"
   cp -n "$SRC/tests/fuzz/corpus/$t"/* "$OUT/corpus/$t"/ 2>/dev/null || true
   find "$OUT" -maxdepth 1 -name "$t-*" -type f -delete
-  echo "fuzz.sh: $t for ${SECONDS_PER_TARGET} s"
+  if [ -n "$RUNS" ]; then
+    budget=(-runs="$RUNS" ${SEED:+-seed="$SEED"})
+    echo "fuzz.sh: $t for $RUNS inputs${SEED:+ (seed $SEED)}"
+  else
+    budget=(-max_total_time="$SECONDS_PER_TARGET" ${SEED:+-seed="$SEED"})
+    echo "fuzz.sh: $t for ${SECONDS_PER_TARGET} s"
+  fi
   rc=0
-  "$BUILD/fuzz/pp_fuzz_$t" -max_total_time="$SECONDS_PER_TARGET" -timeout=20 -rss_limit_mb=4096 -max_len=1048576 \
+  start=$(date +%s)
+  "$BUILD/fuzz/pp_fuzz_$t" "${budget[@]}" -timeout=20 -rss_limit_mb=4096 -max_len=1048576 \
     -print_final_stats=1 -artifact_prefix="$OUT/$t-" "$OUT/corpus/$t" > "$OUT/$t.log" 2>&1 || rc=$?
   done_line="$(grep -E '^#[0-9]+[[:space:]].*cov: ' "$OUT/$t.log" | tail -1 || true)"
   runs="$(grep -E '^stat::number_of_executed_units' "$OUT/$t.log" | tail -1 | awk '{print $2}' || true)"
@@ -66,13 +78,14 @@ for t in "${TARGETS[@]}"; do
   cov="$(sed -nE 's/.* cov: ([0-9]+).*/\1/p' <<<"$done_line")"
   ft="$(sed -nE 's/.* ft: ([0-9]+).*/\1/p' <<<"$done_line")"
   corp="$(sed -nE 's/.* corp: ([0-9]+\/[0-9]+[a-zA-Z]*).*/\1/p' <<<"$done_line")"
+  took=$(( $(date +%s) - start ))
   crashes="$(find "$OUT" -maxdepth 1 -name "$t-*" -type f | wc -l)"
   if [ "$rc" -ne 0 ] || [ "$crashes" -ne 0 ]; then
     failed=1
     echo "fuzz.sh: $t FAILED (exit $rc); see $OUT/$t.log" >&2
     grep -E "ERROR|SUMMARY|runtime error|Test unit written" "$OUT/$t.log" | head -5 >&2 || true
   fi
-  echo "| $t | $SECONDS_PER_TARGET | ${runs:-?} | ${eps:-?} | ${cov:-?} | ${ft:-?} | ${corp:-?} | $crashes |" >> "$OUT/summary.md"
+  echo "| $t | $took | ${runs:-?} | ${eps:-?} | ${cov:-?} | ${ft:-?} | ${corp:-?} | $crashes |" >> "$OUT/summary.md"
 done
 cat "$OUT/summary.md"
 exit $failed

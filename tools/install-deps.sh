@@ -23,8 +23,8 @@ PACKAGES=(
   # recording and datasets (HDF5, robomimic's layout), training (PyTorch on
   # the CPU, progress bars, loss curves); teleoperation reads /dev/input itself
   libhdf5-dev python3-h5py python3-tqdm python3-matplotlib
-  # tests
-  googletest libgtest-dev
+  # tests; the fuzz targets (tools/fuzz.sh: clang's libFuzzer, ASan, UBSan)
+  googletest libgtest-dev clang
   # the converters of official checkpoints and their test (torch reads .pt files)
   python3-torch python3-numpy
   # the multi-host test (network namespaces) and the real-time test (setpriv)
