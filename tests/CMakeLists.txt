@@ -13,7 +13,7 @@ target_link_libraries(pp_test_peer PRIVATE pp_tool_common)
 
 add_executable(pp_tests support.cpp support_core.cpp alloc_counter.cpp test_dds.cpp test_config.cpp test_tools.cpp test_engine.cpp test_cuda.cpp test_encoders.cpp test_vision.cpp test_camera_encoder.cpp
   test_policy.cpp test_policy_trunk.cpp
-  test_franka_bridge.cpp test_pipeline.cpp test_hostile_input.cpp
+  test_franka_bridge.cpp test_pipeline.cpp test_hostile_input.cpp test_security.cpp
   test_sim_world.cpp test_recorder.cpp test_training.cpp test_teleop.cpp
   device_emulation.cpp test_graphs.cpp)
 target_link_libraries(pp_tests PRIVATE pp::dds pp::msgs pp::config pp::log pp::util pp::engine pp::models pp::vision pp::camera_encoder pp::policy_trunk pp::franka_bridge pp::sim_world pp::sim_expert pp::recorder pp::h5 pp::teleop pp_launcher
@@ -67,7 +67,7 @@ set_tests_properties(FeaturesStream.TwoMegabytesAt30HzZeroLoss Events.DeadlineMi
   MultiHost.NamespacesLinkDownHoldsLinkUpResumes
   SimCell.ExpertPushesTheCubeInSimulatedTime SimCell.ExpertPicksAndPlacesInSimulatedTime SimCell.ExpertStacksInSimulatedTime
   SimCell.ExpertPushesTheCubeInRealTime SimCell.SameSeedGivesIdenticalTrajectoriesInSimulatedTime
-  Teleop.DrivesTheBridgeFromAFifoHoldsOnReleaseAndOnEof
+  Teleop.DrivesTheBridgeFromAFifoHoldsOnReleaseAndOnEof Security.OnlyPermittedIdentitiesReadFeaturesAndGetChunksExecuted
   SimCell.KilledProducerMakesTheBridgeHoldAndTheArmStops SimCell.CamerasPublishFramesOnTheSimulationClockWithIntrinsics
   Demo.WorldModeRunsTheExpertInTheSimulatedCellAndPrintsSuccess Demo.WorldModeRunsCameraEncoderAndPolicyOnTheRenderedViews
   PROPERTIES RUN_SERIAL TRUE)

@@ -5,6 +5,9 @@
 //   pp_test_peer liveliness     --lease-ms MS       (writes once, then waits to be killed)
 //   pp_test_peer wrong-type                         (RobotState samples on the PatchFeatures topic)
 //   pp_test_peer stall          --period-ms MS --samples N  (N samples, then silence until killed)
+//   pp_test_peer chunks         --cell C --source S --count N [--interval-ms MS]
+//       joint-position chunks holding the Panda's ready pose (the bridge accepts them)
+//   pp_test_peer read-features  --duration-s S   prints "received N" (PatchFeatures of any cell)
 //
 // plus --domain/--partition/--cyclone. Every mode waits (bounded) for its
 // readers before it writes, and exits non-zero when a write fails.
@@ -16,9 +19,12 @@
 #include <cstdio>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "../tools/common/dds_flags.hpp"
 #include "pp/dds/endpoint.hpp"
+#include "pp/dds/waitset.hpp"
+#include "pp/msgs/sample.hpp"
 #include "pp/msgs/synthetic.hpp"
 #include "pp/msgs/types.hpp"
 #include "pp/util/args.hpp"
@@ -164,6 +170,57 @@ int stall(pp::dds::Participant& p, const pp::Args& args) {
   for (;;) pause();
 }
 
+int chunks(pp::dds::Participant& p, const pp::Args& args) {
+  // Offers what a bridge requests by default (deadline 500 ms, lease 1 s).
+  pp::dds::QosSpec q = pp::dds::profile("chunks");
+  q.deadline_ns = 200 * pp::kNsPerMs;
+  q.lease_ns = 500 * pp::kNsPerMs;
+  pp::dds::Writer<pp_msg_ActionChunk> w(p, q);
+  if (!w.wait_for_readers(1, 5 * pp::kNsPerS)) {
+    std::printf("no reader\n");
+    return 3;
+  }
+  usleep(200'000);
+  const double ready[7] = {0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398};
+  std::vector<float> a;
+  for (int k = 0; k < 10; ++k) {
+    for (double q : ready) a.push_back(static_cast<float>(q));
+    a.push_back(0.04f);
+  }
+  const int n = static_cast<int>(args.get_int("count", 10));
+  const std::string source = args.get("source", "peer");
+  for (int i = 1; i <= n; ++i) {
+    const int64_t now = pp::wall_ns();
+    pp_msg_ActionChunk c{};
+    pp::msgs::set_header(c.header, source, static_cast<uint64_t>(i), now);
+    pp::msgs::set_string(c.cell_id, args.get("cell", "cell0"));
+    pp::msgs::set_string(c.policy_id, "peer");
+    c.epoch = 1;
+    c.source_capture_ns = c.t0_ns = now;
+    c.dt_ns = 50 * pp::kNsPerMs;
+    c.horizon = 10;
+    c.action_dim = 8;
+    c.action_space = pp_msg_ACTION_SPACE_JOINT_POSITION;
+    pp::msgs::borrow(c.payload, a.data(), a.size());
+    if (w.write(c) != pp::dds::Status::kOk) return 4;
+    usleep(static_cast<useconds_t>(args.get_int("interval-ms", 100) * 1000));
+  }
+  std::printf("wrote %d\n", n);
+  usleep(500'000);
+  return 0;
+}
+
+int read_features(pp::dds::Participant& p, const pp::Args& args) {
+  pp::dds::Reader<pp_msg_PatchFeatures> r(p);
+  pp::dds::WaitSet ws(p);
+  size_t n = 0;
+  ws.on_data(r, [&] { r.take_each([&](const pp_msg_PatchFeatures&, const dds_sample_info_t&) { ++n; }); });
+  const int64_t end = pp::mono_ns() + static_cast<int64_t>(args.get_double("duration-s", 3) * 1e9);
+  while (pp::mono_ns() < end) ws.dispatch(100 * pp::kNsPerMs);
+  std::printf("received %zu\n", n);
+  return 0;
+}
+
 int wrong_type(pp::dds::Participant& p, const pp::Args& args) {
   pp::dds::EndpointOptions o;
   o.topic = pp::msgs::kPatchFeaturesTopic;  // our topic name, another type
@@ -183,7 +240,7 @@ int main(int argc, char** argv) {
   try {
     pp::Args args(argc, argv,
                   {"domain", "partition", "cyclone", "count", "interval-ms", "linger-s", "views", "grid", "dim", "rate",
-                   "duration-s", "lease-ms", "period-ms", "samples"},
+                   "duration-s", "lease-ms", "period-ms", "samples", "cell", "source"},
                   {});
     if (args.positional().size() != 1) {
       std::fprintf(stderr, "usage: pp_test_peer MODE [flags]\n");
@@ -197,6 +254,8 @@ int main(int argc, char** argv) {
     if (mode == "liveliness") return liveliness(p, args);
     if (mode == "stall") return stall(p, args);
     if (mode == "wrong-type") return wrong_type(p, args);
+    if (mode == "chunks") return chunks(p, args);
+    if (mode == "read-features") return read_features(p, args);
     std::fprintf(stderr, "pp_test_peer: unknown mode '%s'\n", mode.c_str());
     return 2;
   } catch (const pp::Error& e) {

@@ -132,11 +132,21 @@ std::string resolve_cyclone_config(const std::string& config) {
   if (config.empty()) return {};
   auto first = config.find_first_not_of(" \t\r\n");
   if (first != std::string::npos && config[first] == '<') return config;  // inline XML
-  std::string path = config;
-  if (path.rfind("file://", 0) == 0) path = path.substr(7);
-  std::ifstream f(path);
-  if (!f) throw ConfigError("Cyclone DDS config '" + path + "': file not found or unreadable");
-  return "file://" + path;
+  // A comma-separated list of files, applied in order (e.g. the network
+  // profile, then an identity's DDS Security fragment: deploy/secure/).
+  std::string out;
+  size_t pos = 0;
+  for (;;) {
+    const size_t comma = config.find(',', pos);
+    std::string path = config.substr(pos, comma == std::string::npos ? std::string::npos : comma - pos);
+    if (path.rfind("file://", 0) == 0) path = path.substr(7);
+    std::ifstream f(path);
+    if (path.empty() || !f) throw ConfigError("Cyclone DDS config '" + path + "': file not found or unreadable");
+    out += (out.empty() ? "file://" : ",file://") + path;
+    if (comma == std::string::npos) break;
+    pos = comma + 1;
+  }
+  return out;
 }
 
 namespace {

@@ -11,6 +11,9 @@ dds::ParticipantOptions participant_options(const config::ServiceIdentity& ident
   po.domain_id = d.domain_id();
   po.partition = d.partition();
   po.cyclone_config = d.cyclone_config();
+  if (!d.security_config().empty()) {
+    po.cyclone_config += (po.cyclone_config.empty() ? "" : ",") + d.security_config();
+  }
   po.name = identity.service_id();
   return po;
 }
