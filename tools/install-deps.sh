@@ -25,6 +25,8 @@ PACKAGES=(
   libhdf5-dev python3-h5py python3-tqdm python3-matplotlib
   # tests; the fuzz targets (tools/fuzz.sh: clang's libFuzzer, ASan, UBSan)
   googletest libgtest-dev clang
+  # the secure profile: certificates and signed permissions (tools/security/pp_pki.sh)
+  openssl
   # the converters of official checkpoints and their test (torch reads .pt files)
   python3-torch python3-numpy
   # the multi-host test (network namespaces) and the real-time test (setpriv)
