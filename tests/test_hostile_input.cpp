@@ -14,6 +14,7 @@
 #include "pp/engine/json_config.hpp"
 #include "pp/engine/safetensors.hpp"
 #include "pp/models/policy.hpp"
+#include "pp/models/vit.hpp"
 #include "pp/msgs/registry.hpp"
 #include "pp/msgs/synthetic.hpp"
 #include "pp/msgs/types.hpp"
@@ -96,6 +97,16 @@ TEST(HostileInput, HugeUnknownFieldOrEnumNameInATextprotoIsAConfigError) {
   // Short typos still get their suggestion.
   p = write(dir, "typo.pbtxt", base + "rat_hz: 10\n");
   EXPECT_NE(error_of([&] { pp::config::load(p, {}, c); }).find("did you mean 'rate_hz'"), std::string::npos);
+  fs::remove_all(dir);
+}
+
+TEST(HostileInput, ModelConfigWithANonPositiveLayerNormEpsilonIsRefused) {
+  auto dir = pp::test::temp_dir();
+  // Every other field as a real DINOv2 folder has it; eps -1 made NaN features.
+  write(dir, "config.json", R"({"model_type": "dinov2", "hidden_size": 96, "num_hidden_layers": 2,
+    "num_attention_heads": 3, "mlp_ratio": 4, "patch_size": 14, "image_size": 518, "layer_norm_eps": -1})");
+  const std::string e = error_of([&] { pp::models::VitConfig::load(dir); });
+  EXPECT_NE(e.find("config.json: key 'layer_norm_eps': expected a finite number > 0"), std::string::npos) << e;
   fs::remove_all(dir);
 }
 

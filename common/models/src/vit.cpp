@@ -156,6 +156,9 @@ VitConfig VitConfig::load(const std::string& model_dir) {
   if (c.registers < 0) {
     throw Error(j.path() + ": key 'num_register_tokens': expected >= 0, got " + std::to_string(c.registers));
   }
+  if (!(c.eps > 0.0) || !std::isfinite(c.eps)) {  // a negative epsilon turns layer norm into NaN
+    throw Error(j.path() + ": key '" + k + "layer_norm_eps': expected a finite number > 0, got " + std::to_string(c.eps));
+  }
   if (c.hidden % c.heads != 0) {
     throw Error(j.path() + ": hidden_size " + std::to_string(c.hidden) + " is not a multiple of num_attention_heads " +
                 std::to_string(c.heads));
