@@ -12,6 +12,7 @@
 
 #include "pp/dds/discovery.hpp"
 #include "pp/dds/waitset.hpp"
+#include "pp/msgs/names.hpp"
 #include "pp/msgs/registry.hpp"
 #include "pp/msgs/sample.hpp"
 #include "pp/msgs/synthetic.hpp"
@@ -417,4 +418,29 @@ TEST(Checks, SyntheticSamplesAreWellFormedAndDamageIsFound) {
   EXPECT_STREQ(pp::msgs::check(cmd), "swap command without model_dir");
 }
 
+}  // namespace
+
+namespace {
+// Robot modes and service states print as words (issue 21), never numbers.
+TEST(Names, EveryEnumValueHasAWordAndUnknownValuesSaySo) {
+  using pp::msgs::name_of;
+  EXPECT_STREQ(name_of(pp_msg_CONTROL_MODE_DECELERATING), "decelerating");
+  EXPECT_STREQ(name_of(pp_msg_CONTROL_MODE_EMERGENCY_STOP), "emergency stop");
+  for (int v = pp_msg_CONTROL_MODE_IDLE; v <= pp_msg_CONTROL_MODE_FAULT; ++v)
+    EXPECT_STRNE(name_of(static_cast<pp_msg_ControlMode>(v)), "unknown") << v;
+  for (int v = pp_msg_SERVICE_STATE_STARTING; v <= pp_msg_SERVICE_STATE_FAULT; ++v)
+    EXPECT_STRNE(name_of(static_cast<pp_msg_ServiceState>(v)), "unknown") << v;
+  for (int v = pp_msg_ENCODER_STATE_STARTING; v <= pp_msg_ENCODER_STATE_FAILED; ++v)
+    EXPECT_STRNE(name_of(static_cast<pp_msg_EncoderState>(v)), "unknown") << v;
+  for (int v = pp_msg_COMMAND_RESULT_NONE; v <= pp_msg_COMMAND_RESULT_FAILED; ++v)
+    EXPECT_STRNE(name_of(static_cast<pp_msg_CommandResult>(v)), "unknown") << v;
+  for (int v = pp_msg_ACTION_SPACE_EE_DELTA_POSE; v <= pp_msg_ACTION_SPACE_JOINT_VELOCITY; ++v)
+    EXPECT_STRNE(name_of(static_cast<pp_msg_ActionSpace>(v)), "unknown") << v;
+  EXPECT_STREQ(name_of(static_cast<pp_msg_ControlMode>(99)), "unknown");
+  Synthetic s("x", "k");
+  pp_msg_RobotState st = s.robot_state(1);
+  st.control_mode = pp_msg_CONTROL_MODE_DECELERATING;
+  const std::string line = pp::msgs::find_topic("RobotState")->summary(&st);
+  EXPECT_NE(line.find("robot decelerating"), std::string::npos) << line;
+}
 }  // namespace

@@ -5,6 +5,7 @@
 #include <memory>
 
 #include "pp/dds/endpoint.hpp"
+#include "pp/msgs/names.hpp"
 #include "pp/msgs/types.hpp"
 #include "pp/util/time.hpp"
 
@@ -181,7 +182,8 @@ std::string Monitor::summary(double duration_s) const {
   row("capture -> executing on the robot", m.capture_to_execution);
   out += "\nservices:\n";
   for (const auto& [id, s] : services_) {
-    std::snprintf(buf, sizeof buf, "  %s (%s) state %d%s%s\n", id.c_str(), s.kind.c_str(), s.state,
+    std::snprintf(buf, sizeof buf, "  %s (%s) %s%s%s\n", id.c_str(), s.kind.c_str(),
+                  s.state < 0 ? "no status yet" : pp::msgs::name_of(static_cast<pp_msg_ServiceState>(s.state)),
                   s.message.empty() ? "" : ": ", s.message.c_str());
     out += buf;
     std::string counters = "   ";

@@ -22,6 +22,7 @@
 #include "pp/dds/discovery.hpp"
 #include "pp/dds/endpoint.hpp"
 #include "pp/dds/waitset.hpp"
+#include "pp/msgs/names.hpp"
 #include "pp/msgs/registry.hpp"
 #include "pp/msgs/sample.hpp"
 #include "pp/msgs/types.hpp"
@@ -297,9 +298,9 @@ int cmd_encoder(pp::dds::Participant& p, const pp::Args& args) {
     reader.take_each([&](const pp_msg_EncoderStatus& s, const dds_sample_info_t&) {
       if (target != s.service_id) return;
       const bool ours = s.last_command_id == id;
-      std::printf("%s: state %d, serving %s (%016llx), last command %s result %d: %s\n", s.service_id, s.state,
+      std::printf("%s: %s, serving %s (%016llx), last command %s %s: %s\n", s.service_id, pp::msgs::name_of(s.state),
                   s.encoder_id, static_cast<unsigned long long>(s.encoder_fingerprint), ours ? "ours" : "other",
-                  s.last_result, s.message);
+                  pp::msgs::name_of(s.last_result), s.message);
       if (verb == "report") rc = 0;
       if (!ours) return;
       if (s.last_result == pp_msg_COMMAND_RESULT_SUCCEEDED) {

@@ -3,6 +3,7 @@
 #include <cstring>
 #include <sstream>
 
+#include "pp/msgs/names.hpp"
 #include "pp/msgs/registry.hpp"
 #include "pp/msgs/sample.hpp"
 #include "pp/msgs/types.hpp"
@@ -239,6 +240,60 @@ const char* check(const pp_msg_ServiceStatus& s, bool /*values: none to check*/)
   return nullptr;
 }
 
+// ------------------------------------------------------------- enum words
+
+const char* name_of(pp_msg_ControlMode m) noexcept {
+  switch (m) {
+    case pp_msg_CONTROL_MODE_IDLE: return "idle";
+    case pp_msg_CONTROL_MODE_HOLD: return "holding";
+    case pp_msg_CONTROL_MODE_TRAJECTORY: return "executing";
+    case pp_msg_CONTROL_MODE_DECELERATING: return "decelerating";
+    case pp_msg_CONTROL_MODE_EMERGENCY_STOP: return "emergency stop";
+    case pp_msg_CONTROL_MODE_FAULT: return "fault";
+  }
+  return "unknown";
+}
+const char* name_of(pp_msg_ServiceState s) noexcept {
+  switch (s) {
+    case pp_msg_SERVICE_STATE_STARTING: return "starting";
+    case pp_msg_SERVICE_STATE_RUNNING: return "running";
+    case pp_msg_SERVICE_STATE_DEGRADED: return "degraded";
+    case pp_msg_SERVICE_STATE_HOLDING: return "holding";
+    case pp_msg_SERVICE_STATE_STOPPING: return "stopping";
+    case pp_msg_SERVICE_STATE_FAULT: return "fault";
+  }
+  return "unknown";
+}
+const char* name_of(pp_msg_EncoderState s) noexcept {
+  switch (s) {
+    case pp_msg_ENCODER_STATE_STARTING: return "starting";
+    case pp_msg_ENCODER_STATE_SERVING: return "serving";
+    case pp_msg_ENCODER_STATE_LOADING: return "loading";
+    case pp_msg_ENCODER_STATE_WARMING: return "warming";
+    case pp_msg_ENCODER_STATE_FAILED: return "failed";
+  }
+  return "unknown";
+}
+const char* name_of(pp_msg_CommandResult r) noexcept {
+  switch (r) {
+    case pp_msg_COMMAND_RESULT_NONE: return "none";
+    case pp_msg_COMMAND_RESULT_ACCEPTED: return "accepted";
+    case pp_msg_COMMAND_RESULT_SUCCEEDED: return "succeeded";
+    case pp_msg_COMMAND_RESULT_REJECTED: return "rejected";
+    case pp_msg_COMMAND_RESULT_FAILED: return "failed";
+  }
+  return "unknown";
+}
+const char* name_of(pp_msg_ActionSpace a) noexcept {
+  switch (a) {
+    case pp_msg_ACTION_SPACE_EE_DELTA_POSE: return "ee delta pose";
+    case pp_msg_ACTION_SPACE_EE_ABSOLUTE_POSE: return "ee absolute pose";
+    case pp_msg_ACTION_SPACE_JOINT_POSITION: return "joint position";
+    case pp_msg_ACTION_SPACE_JOINT_VELOCITY: return "joint velocity";
+  }
+  return "unknown";
+}
+
 // ---------------------------------------------------------------- registry
 
 namespace {
@@ -292,7 +347,7 @@ std::string summary_of(const pp_msg_Goal& s) {
 std::string summary_of(const pp_msg_RobotState& s) {
   std::ostringstream os;
   os.precision(3);
-  os << head(s.header, "cell", s.cell_id) << " mode=" << static_cast<int>(s.control_mode) << " q=[";
+  os << head(s.header, "cell", s.cell_id) << " robot " << name_of(s.control_mode) << " q=[";
   for (int i = 0; i < 7; ++i) os << (i ? " " : "") << s.q_rad[i];
   os << "] ee=[" << s.O_T_EE[12] << ' ' << s.O_T_EE[13] << ' ' << s.O_T_EE[14] << "] gripper=" << s.gripper_width_m
      << " errors=0x" << std::hex << s.error_flags;
@@ -302,7 +357,7 @@ std::string summary_of(const pp_msg_ActionChunk& s) {
   std::ostringstream os;
   os << head(s.header, "cell", s.cell_id) << " policy=" << s.policy_id << " epoch=" << s.epoch
      << " features=" << s.source_features_seq << ' ' << s.horizon << 'x' << s.action_dim
-     << " space=" << static_cast<int>(s.action_space) << " dt=" << s.dt_ns / 1000 << " us t0-capture="
+     << " space=" << name_of(s.action_space) << " dt=" << s.dt_ns / 1000 << " us t0-capture="
      << diff_us(s.t0_ns, s.source_capture_ns) << " us";
   return os.str();
 }
@@ -318,17 +373,14 @@ std::string summary_of(const pp_msg_EncoderCommand& s) {
 }
 std::string summary_of(const pp_msg_EncoderStatus& s) {
   std::ostringstream os;
-  static const char* states[] = {"starting", "serving", "loading", "warming", "failed"};
-  os << head(s.header, "service", s.service_id) << ' ' << (s.state <= pp_msg_ENCODER_STATE_FAILED ? states[s.state] : "?")
+  os << head(s.header, "service", s.service_id) << ' ' << name_of(s.state)
      << " encoder=" << s.encoder_id << " fp=" << std::hex << s.encoder_fingerprint << std::dec
      << " last_command=" << s.last_command_id << ' ' << s.message;
   return os.str();
 }
 std::string summary_of(const pp_msg_ServiceStatus& s) {
   std::ostringstream os;
-  static const char* states[] = {"starting", "running", "degraded", "holding", "stopping", "fault"};
-  os << head(s.header, "service", s.service_id) << ' ' << s.service_kind << ' '
-     << (s.state <= pp_msg_SERVICE_STATE_FAULT ? states[s.state] : "?");
+  os << head(s.header, "service", s.service_id) << ' ' << s.service_kind << ' ' << name_of(s.state);
   os.precision(1);
   os << std::fixed;
   for (uint32_t i = 0; i < s.rates._length; ++i) os << ' ' << s.rates._buffer[i].name << '=' << s.rates._buffer[i].rate_hz << "Hz";
