@@ -16,14 +16,22 @@ ROUNDS=${2:-3}
 SIZES=(393216 786432 2097152)
 DOMAIN=${PP_BENCH_DOMAIN:-211}
 export CYCLONEDDS_URI="file://$PWD/deploy/dds/loopback.xml"
-BENCH=build-bench/tools/pp_dds_bench
+BENCH="${PP_DDS_BENCH:-build-bench/tools/pp_dds_bench}"  # PP_DDS_BENCH: the binary of another build
 if [ ! -x "$BENCH" ]; then
   cmake -S . -B build-bench -DCMAKE_BUILD_TYPE=Release -DPP_NATIVE=ON -DPP_BUILD_TESTS=OFF >/dev/null
   cmake --build build-bench -j"$(nproc)" --target pp_dds_bench >/dev/null
 fi
 command -v ddsperf >/dev/null || { echo "ddsperf not found (Debian package cyclonedds-tools)"; exit 1; }
 tmp=$(mktemp -d)
-trap 'rm -rf "$tmp"; pkill -f "ddsperf -i $DOMAIN" 2>/dev/null || true' EXIT
+# Ends only the processes this script started (their PIDs), never others'
+# by name: a lab host is shared.
+started=()
+stop_started() {
+  for pid in "${started[@]}"; do kill "$pid" 2>/dev/null || true; done
+  for pid in "${started[@]}"; do wait "$pid" 2>/dev/null || true; done
+  started=()
+}
+trap 'stop_started; rm -rf "$tmp"' EXIT
 
 median() { sort -n | awk '{a[NR]=$1} END {if (NR==0) {print "nan"} else if (NR%2) {print a[(NR+1)/2]} else {print (a[NR/2]+a[NR/2+1])/2}}'; }
 
@@ -32,18 +40,21 @@ for size in "${SIZES[@]}"; do
   for ((r = 0; r < ROUNDS; r++)); do
     # ddsperf latency: pong in another process, ping reports one-way (RTT/2).
     timeout $((DUR + 4)) ddsperf -i $DOMAIN -D$((DUR + 2)) pong waitset >/dev/null 2>&1 &
+    started+=($!)
     sleep 0.5
     timeout $((DUR + 4)) ddsperf -i $DOMAIN -D"$DUR" ping size "$size" waitset 2>/dev/null |
       grep " size $size " | tail -n +2 | sed -E 's/.* 50% ([0-9.]+)us .* 99% ([0-9.]+)us .*/\1 \2/' >> "$tmp/dp_lat_$size" || true
-    wait || true
+    stop_started
     # ours
     "$BENCH" latency --size "$size" --duration-s "$DUR" --domain $DOMAIN 2>/dev/null |
       tail -n +2 | sed -E 's/.*one-way 50% ([0-9.]+)us .* 99% ([0-9.]+)us rtt.*/\1 \2/' >> "$tmp/pp_lat_$size" || true
     # throughput, keep-last-1 both (ddsperf -k 1)
     timeout $((DUR + 5)) ddsperf -i $DOMAIN -k 1 -D$((DUR + 2)) sub waitset 2>/dev/null > "$tmp/dp_sub" &
+    started+=($!)
     sleep 0.5
     timeout $((DUR + 4)) ddsperf -i $DOMAIN -k 1 -D"$DUR" pub size "$size" >/dev/null 2>&1 || true
-    wait || true
+    for pid in "${started[@]}"; do wait "$pid" 2>/dev/null || true; done
+    started=()
     grep " size $size total" "$tmp/dp_sub" | tail -n +2 | head -n -1 |
       sed -E 's/.* rate ([0-9.]+) kS\/s ([0-9.]+) Mb\/s.*/\1 \2/' | awk '{print $1*1000, $2/8}' >> "$tmp/dp_thr_$size" || true
     "$BENCH" throughput --size "$size" --duration-s "$DUR" --domain $DOMAIN 2>/dev/null | tail -n +2 | head -n -1 |
