@@ -109,6 +109,10 @@ if(PP_FUZZ)
   if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
     message(FATAL_ERROR "PP_FUZZ=ON needs clang (libFuzzer): CC=clang CXX=clang++ cmake ... (tools/fuzz.sh does this)")
   endif()
+  if(NOT PP_SANITIZE OR PP_BUILD_TESTS)
+    message(FATAL_ERROR "PP_FUZZ=ON needs PP_SANITIZE (e.g. address,undefined) and PP_BUILD_TESTS=OFF: the coverage "
+      "instrumentation links only with a sanitizer runtime (tools/fuzz.sh sets both)")
+  endif()
   add_compile_options("$<$<COMPILE_LANGUAGE:C,CXX>:-fsanitize=fuzzer-no-link>")
 endif()
 

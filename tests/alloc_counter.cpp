@@ -3,8 +3,9 @@
 // library's for every shared library (OpenBLAS, libgomp, libstdc++, ...),
 // so allocations inside them are seen too. Pass-through otherwise.
 //
-// Under AddressSanitizer the sanitizer owns malloc (an interposer of our own
-// runs during its initialisation and crashes), so there the counter uses the
+// Under AddressSanitizer or ThreadSanitizer the sanitizer owns malloc (an
+// interposer of our own runs during its initialisation and crashes, or frees
+// its pointers with the C library), so there the counter uses the
 // sanitizer's allocation hooks instead, which see the same allocations.
 
 #include "alloc_counter.hpp"
@@ -13,10 +14,10 @@
 #include <cerrno>
 #include <cstddef>
 
-#if defined(__SANITIZE_ADDRESS__)
+#if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
 #define PP_ALLOC_COUNTER_HOOKS 1
 #elif defined(__has_feature)
-#if __has_feature(address_sanitizer)
+#if __has_feature(address_sanitizer) || __has_feature(thread_sanitizer)
 #define PP_ALLOC_COUNTER_HOOKS 1
 #endif
 #endif

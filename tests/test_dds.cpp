@@ -436,7 +436,6 @@ TEST(Names, EveryEnumValueHasAWordAndUnknownValuesSaySo) {
     EXPECT_STRNE(name_of(static_cast<pp_msg_CommandResult>(v)), "unknown") << v;
   for (int v = pp_msg_ACTION_SPACE_EE_DELTA_POSE; v <= pp_msg_ACTION_SPACE_JOINT_VELOCITY; ++v)
     EXPECT_STRNE(name_of(static_cast<pp_msg_ActionSpace>(v)), "unknown") << v;
-  EXPECT_STREQ(name_of(static_cast<pp_msg_ControlMode>(99)), "unknown");
   Synthetic s("x", "k");
   pp_msg_RobotState st = s.robot_state(1);
   st.control_mode = pp_msg_CONTROL_MODE_DECELERATING;

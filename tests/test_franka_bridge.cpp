@@ -959,6 +959,19 @@ TEST(EstopLatch, OnlyHoldersReleaseAndOverridesAreExplicit) {
   EXPECT_EQ(l.overrides(), 1u);
   // Engaging needs no authority: anyone may stop the robot.
   EXPECT_EQ(l.apply("intruder@laptop", true), O::kEngaged);
+  // An override operator that holds the stop too lifts every hold at once.
+  EXPECT_EQ(l.apply("supervisor@console", true), O::kHoldAdded);
+  EXPECT_EQ(l.apply("supervisor@console", false), O::kOverridden);
+  EXPECT_FALSE(l.engaged());
+  EXPECT_EQ(l.overridden(), (std::vector<std::string>{"intruder@laptop"}));
+  // Names come from the network: at most kMaxHolders are recorded; the stop
+  // stays engaged, and releases by unrecorded names are refused.
+  for (size_t i = 0; i < EstopLatch::kMaxHolders + 10; ++i) l.apply("flood" + std::to_string(i), true);
+  EXPECT_EQ(l.holders().size(), EstopLatch::kMaxHolders);
+  EXPECT_EQ(l.apply("flood" + std::to_string(EstopLatch::kMaxHolders + 5), false), O::kRefused);
+  EXPECT_TRUE(l.engaged());
+  EXPECT_EQ(l.apply("supervisor@console", false), O::kOverridden);
+  EXPECT_FALSE(l.engaged());
 }
 
 }  // namespace
@@ -1027,7 +1040,9 @@ TEST(FrankaBridge, OnlyConfiguredProducersDriveAndTakeoverNeedsTheOperator) {
   auto opts = pp::test::isolated();
   const std::string dir = pp::test::temp_dir();
   const std::string cfg = bridge_config(
-      dir, opts, "producer_source_ids: \"policy_trunk\"\nproducer_source_ids: \"policy_trunk_b\"\nproducer_takeover: OPERATOR\n");
+      dir, opts,
+      "producer_source_ids: \"policy_trunk\"\nproducer_source_ids: \"policy_trunk_b\"\nproducer_takeover: OPERATOR\n"
+      "operator_source_ids: \"operator@console\"\n");
   pp::dds::Participant part(opts);
   pp::dds::QosSpec cq = pp::dds::profile("chunks");
   cq.deadline_ns = 400 * kMs;
@@ -1097,8 +1112,25 @@ TEST(FrankaBridge, OnlyConfiguredProducersDriveAndTakeoverNeedsTheOperator) {
   send("policy_trunk_b", 0.0);
   ASSERT_TRUE(wait_counter("chunks_rejected_producer", 6));
   EXPECT_EQ(counters["chunks_accepted"], 3u);
-  // The operator's action: an emergency stop engaged and released hands the lock on.
+  // A stop engaged and released by someone who is not an operator lifts
+  // that stop but hands nothing on.
   pp_msg_EmergencyStop e{};
+  pp::msgs::set_string(e.cell_id, "cell5");
+  pp::msgs::set_string(e.reason, "not an operator");
+  pp::msgs::set_header(e.header, "bystander", 1, pp::wall_ns());
+  e.engaged = true;
+  ASSERT_EQ(estop.write(e), pp::dds::Status::kOk);
+  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return last.control_mode == pp_msg_CONTROL_MODE_EMERGENCY_STOP; },
+                                       3 * pp::kNsPerS));
+  pp::msgs::set_header(e.header, "bystander", 2, pp::wall_ns());
+  e.engaged = false;
+  ASSERT_EQ(estop.write(e), pp::dds::Status::kOk);
+  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return last.control_mode != pp_msg_CONTROL_MODE_EMERGENCY_STOP; },
+                                       3 * pp::kNsPerS));
+  send("policy_trunk_b", 0.0);
+  ASSERT_TRUE(wait_counter("chunks_rejected_producer", 7));
+  EXPECT_EQ(counters["chunks_accepted"], 3u);
+  // The operator's action: an emergency stop engaged and released hands the lock on.
   pp::msgs::set_header(e.header, "operator@console", 1, pp::wall_ns());
   pp::msgs::set_string(e.cell_id, "cell5");
   pp::msgs::set_string(e.reason, "handover to policy_trunk_b");
@@ -1114,7 +1146,7 @@ TEST(FrankaBridge, OnlyConfiguredProducersDriveAndTakeoverNeedsTheOperator) {
   send("policy_trunk_b", 0.0);
   ASSERT_TRUE(wait_counter("chunks_accepted", 4));
   send("policy_trunk", 0.05);
-  ASSERT_TRUE(wait_counter("chunks_rejected_producer", 7));
+  ASSERT_TRUE(wait_counter("chunks_rejected_producer", 8));
   EXPECT_EQ(counters["safety_violations"], 0u);
   svc.signal(SIGTERM);
   ASSERT_TRUE(svc.wait_for(10000));

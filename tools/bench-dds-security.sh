@@ -26,7 +26,8 @@ for size in "${SIZES[@]}"; do
     [ "$profile" = secure ] && cfg="$BASE,$TMP/pki/bench/security.xml"
     # the last full line of the run (one line per second)
     line="$("$BUILD/tools/pp_dds_bench" latency --size "$size" --duration-s "$DUR" --domain "$DOMAIN" --cyclone "$cfg" 2>/dev/null |
-            grep '^latency' | tail -n 2 | head -n 1)"
+            grep '^latency' | tail -n 2 | head -n 1 || true)"
+    if [ -z "$line" ]; then echo "bench-dds-security.sh: no latency line from pp_dds_bench ($profile, $size B)" >&2; exit 1; fi
     read -r p50 p90 p99 cnt < <(sed -E 's/.*50% ([0-9.]+)us 90% ([0-9.]+)us 99% ([0-9.]+)us .*cnt ([0-9]+).*/\1 \2 \3 \4/' <<<"$line")
     echo "| $size | $profile | $p50 | $p90 | $p99 | $cnt per s |"
   done

@@ -58,6 +58,8 @@ failed=0
   echo "| --- | --- | --- | --- | --- | --- | --- | --- |"
 } > "$OUT/summary.md"
 for t in "${TARGETS[@]}"; do
+  # --runs: the committed corpus alone, so the same inputs run every time
+  [ -n "$RUNS" ] && rm -rf "$OUT/corpus/$t"
   mkdir -p "$OUT/corpus/$t"
   cp -n "$SRC/tests/fuzz/corpus/$t"/* "$OUT/corpus/$t"/ 2>/dev/null || true
   find "$OUT" -maxdepth 1 -name "$t-*" -type f -delete

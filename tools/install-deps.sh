@@ -24,7 +24,7 @@ PACKAGES=(
   # the CPU, progress bars, loss curves); teleoperation reads /dev/input itself
   libhdf5-dev python3-h5py python3-tqdm python3-matplotlib
   # tests; the fuzz targets (tools/fuzz.sh: clang's libFuzzer, ASan, UBSan)
-  googletest libgtest-dev clang
+  googletest libgtest-dev clang libclang-rt-14-dev libomp-14-dev llvm-14
   # the secure profile: certificates and signed permissions (tools/security/pp_pki.sh)
   openssl
   # the converters of official checkpoints and their test (torch reads .pt files)

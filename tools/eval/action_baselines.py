@@ -40,7 +40,7 @@ def main():
         for k in val:
             act = f["data"][k]["actions"][:] * scale + offset
             act[:, pinned] = 0.0
-            for t in range(len(act) - a.chunk - start):
+            for t in range(len(act) - a.chunk - start + 1):
                 target = act[t + start:t + start + a.chunk]
                 errs.append(((target - act[t]) ** 2).mean())
     final = j.get("final_losses", {}).get("policy", {}).get("val_action_mse")

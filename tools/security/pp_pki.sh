@@ -12,6 +12,8 @@
 #   policy_trunk    ActionChunk, ServiceStatus
 #   franka_bridge   RobotState, ServiceStatus, the simulated arm's commands
 #   sim_world       CameraFrame, the simulated world's state, clock, episodes
+#   teleop          ActionChunk, EpisodeEvent, ServiceStatus (pp_teleop)
+#   sim_expert      ActionChunk, EpisodeEvent, ServiceStatus (the scripted expert)
 #   recorder        ServiceStatus
 #   operator        EmergencyStop, EncoderCommand, Goal, EpisodeCommand
 #   observer        nothing; reads ServiceStatus, RobotState, EncoderStatus only
@@ -24,9 +26,11 @@
 # Writes DIR/ca/{identity_ca,permissions_ca}.{pem,key} (keep the keys off
 # the robot hosts), DIR/governance.{xml,p7s}, and per identity DIR/NAME/
 # {cert.pem,key.pem,permissions.xml,permissions.p7s,security.xml}. Give a
-# service its identity with dds.cyclone_config: "BASE.xml,DIR/NAME/security.xml"
-# (a comma-separated list; deploy/secure/). Needs openssl. Existing files
-# are overwritten.
+# service its identity with dds { security_config: "DIR/NAME/security.xml" }
+# next to its cyclone_config (deploy/secure.deploy.pbtxt); tools take
+# --cyclone "BASE.xml,DIR/NAME/security.xml". Needs openssl. Identities and
+# the governance are written anew; existing CAs in DIR/ca are kept (so
+# identities added later join the same system).
 set -euo pipefail
 
 OUT=""
@@ -64,12 +68,13 @@ publishes() {
     camera_encoder) echo "pp/patch_features pp/encoder_status pp/service_status" ;;
     policy_trunk) echo "pp/action_chunk pp/service_status" ;;
     franka_bridge) echo "pp/robot_state pp/service_status pp/sim/joint_command" ;;
+    teleop|sim_expert) echo "pp/action_chunk pp/episode pp/service_status" ;;
     sim_world) echo "pp/camera_frame pp/camera_info pp/sim/robot_state pp/sim/world_state pp/clock pp/episode pp/service_status" ;;
     recorder) echo "pp/service_status" ;;
     operator) echo "pp/emergency_stop pp/encoder_command pp/goal pp/episode_command" ;;
     bench) echo "pp/bench/*" ;;
     observer|none) echo "" ;;
-    *) echo "pp_pki.sh: unknown role '$1' (expected camera_encoder, policy_trunk, franka_bridge, sim_world, recorder, operator, observer, bench or none)" >&2; exit 2 ;;
+    *) echo "pp_pki.sh: unknown role '$1' (expected camera_encoder, policy_trunk, franka_bridge, sim_world, teleop, sim_expert, recorder, operator, observer, bench or none)" >&2; exit 2 ;;
   esac
 }
 subscribes() {
@@ -80,7 +85,11 @@ subscribes() {
   esac
 }
 
-for spec in "${IDS[@]}"; do  # every role known before anything is written
+for spec in "${IDS[@]}"; do  # every name and role checked before anything is written
+  name="${spec%%:*}"
+  if ! [[ "$name" =~ ^[A-Za-z0-9_@-][A-Za-z0-9_.@-]{0,62}$ ]]; then
+    echo "pp_pki.sh: identity name '$name': expected 1..63 of [A-Za-z0-9_.@-], not starting with '.'" >&2; exit 2
+  fi
   publishes "${spec#*:}" >/dev/null || exit 2
 done
 mkdir -p "$OUT/ca"
@@ -136,7 +145,6 @@ sign "$OUT/governance.xml" "$OUT/governance.p7s"
 
 for spec in "${IDS[@]}"; do
   name="${spec%%:*}"; role="${spec#*:}"
-  [[ "$name" =~ ^[A-Za-z0-9_.@-]{1,63}$ ]] || { echo "pp_pki.sh: identity name '$name': expected 1..63 of [A-Za-z0-9_.@-]" >&2; exit 2; }
   pub="$(publishes "$role")" || exit 2
   sub="$(subscribes "$role")"
   d="$OUT/$name"; mkdir -p "$d"
@@ -159,7 +167,7 @@ XML
       echo "      <allow_rule>"
       echo "        <domains><id_range><min>$DMIN</min><max>$DMAX</max></id_range></domains>"
       if [ -n "$pub" ]; then
-        echo "        <publish>"; echo "          <topics>"; topics_xml $pub; echo "          </topics>"
+        echo "        <publish>"; echo "          <topics>"; (set -f; topics_xml $pub); echo "          </topics>"
         echo "          <partitions><partition>*</partition></partitions>"; echo "        </publish>"
       fi
       if [ -n "$sub" ]; then
@@ -179,7 +187,7 @@ XML
   cat > "$d/security.xml" <<XML
 <?xml version="1.0" encoding="UTF-8"?>
 <!-- DDS Security for '$name' (role $role). Use after the network profile:
-     dds.cyclone_config: "deploy/dds/loopback.xml,$d/security.xml" -->
+     dds { cyclone_config: "..." security_config: "$d/security.xml" } -->
 <CycloneDDS xmlns="https://cdds.io/config">
   <Domain id="any">
     <Security>

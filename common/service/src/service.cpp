@@ -1,5 +1,7 @@
 #include "pp/service/service.hpp"
 
+#include <cstdlib>
+
 #include "pp/msgs/sample.hpp"
 #include "pp/util/error.hpp"
 #include "pp/util/time.hpp"
@@ -12,6 +14,11 @@ dds::ParticipantOptions participant_options(const config::ServiceIdentity& ident
   po.partition = d.partition();
   po.cyclone_config = d.cyclone_config();
   if (!d.security_config().empty()) {
+    // An empty cyclone_config means CYCLONEDDS_URI: keep that profile first.
+    if (po.cyclone_config.empty()) {
+      const char* env = std::getenv("CYCLONEDDS_URI");
+      if (env != nullptr) po.cyclone_config = env;
+    }
     po.cyclone_config += (po.cyclone_config.empty() ? "" : ",") + d.security_config();
   }
   po.name = identity.service_id();

@@ -455,6 +455,9 @@ void EncoderService::Impl::on_command(const pp_msg_EncoderCommand& c) {
         break;
       }
       config::EncoderSpec spec = cfg.encoder();
+      // Loaded by the name that was sent (the encoder id is its folder name,
+      // also through a symbolic link): the roots are trusted folders, and
+      // whoever can change links inside them can put any model there anyway.
       spec.set_model_dir(c.model_dir);
       const pp_msg_TensorDtype dtype = c.output_dtype == pp_msg_TENSOR_DTYPE_F16 ? pp_msg_TENSOR_DTYPE_F16
                                                                                  : pp_msg_TENSOR_DTYPE_F32;

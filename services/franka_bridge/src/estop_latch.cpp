@@ -9,20 +9,26 @@ EstopLatch::EstopLatch(std::vector<std::string> override_sources) : override_sou
 EstopLatch::Outcome EstopLatch::apply(std::string_view source, bool engaged) {
   if (engaged) {
     const bool was = this->engaged();
-    holders_.emplace(source);
+    // Bounded: past kMaxHolders the stop stays engaged, the new name is not
+    // recorded (its release is then refused; an override still lifts all).
+    if (holders_.size() < kMaxHolders || holders_.count(source)) holders_.emplace(source);
     return was ? Outcome::kHoldAdded : Outcome::kEngaged;
   }
   if (holders_.empty()) return Outcome::kNotEngaged;
+  // An override operator's release lifts every hold, its own included.
+  if (std::find(override_sources_.begin(), override_sources_.end(), source) != override_sources_.end() &&
+      (holders_.size() > 1 || !holders_.count(source))) {
+    overridden_.clear();
+    for (const auto& h : holders_)
+      if (h != source) overridden_.push_back(h);
+    holders_.clear();
+    ++overrides_;
+    return Outcome::kOverridden;
+  }
   const auto it = holders_.find(source);
   if (it != holders_.end()) {
     holders_.erase(it);
     return holders_.empty() ? Outcome::kReleased : Outcome::kStillHeld;
-  }
-  if (std::find(override_sources_.begin(), override_sources_.end(), source) != override_sources_.end()) {
-    overridden_.assign(holders_.begin(), holders_.end());
-    holders_.clear();
-    ++overrides_;
-    return Outcome::kOverridden;
   }
   ++refused_;
   return Outcome::kRefused;

@@ -4,6 +4,8 @@
 #include <sched.h>
 #include <sys/mman.h>
 
+#include <algorithm>
+
 #include <atomic>
 #include <cerrno>
 #include <cmath>
@@ -143,8 +145,13 @@ struct BridgeService::Impl {
       estop_engaged = estop->engaged();
       controller->set_estop(estop_engaged);
       // Releasing the stop is the operator's action that lets another
-      // producer take over (producer_takeover: OPERATOR).
-      if (!estop_engaged) gate->unlock_producer();
+      // producer take over (producer_takeover: OPERATOR): a release by one
+      // of operator_source_ids (any source when none are configured).
+      const auto& ops = cfg.operator_source_ids();
+      if (!estop_engaged && (ops.empty() || std::find(ops.begin(), ops.end(), src) != ops.end())) {
+        gate->unlock_producer();
+        spdlog::warn("producer lock released by '{}': the next producer may take over", src);
+      }
     }
   }
   std::string holders_text() const {
@@ -370,7 +377,13 @@ BridgeService::BridgeService(const config::FrankaBridgeConfig& cfg) : impl_(std:
       *m.participant, cq, eo, [cell](const pp_msg_ActionChunk& c) {
         return std::strncmp(c.cell_id, cell.c_str(), sizeof(c.cell_id)) == 0;
       });
-  m.estop_reader = std::make_unique<dds::Reader<pp_msg_EmergencyStop>>(*m.participant, service::qos(cfg.dds(), "commands"), eo);
+  // EmergencyStop is keyed by cell only: with the profile's keep-last 1 a
+  // holder's engage could be replaced by another source's release before it
+  // is taken (and a restart would see one writer's sample of several). A
+  // deep history keeps every source's samples in order for EstopLatch.
+  dds::QosSpec estop_qos = service::qos(cfg.dds(), "commands");
+  estop_qos.depth = std::max<int32_t>(estop_qos.depth, 256);
+  m.estop_reader = std::make_unique<dds::Reader<pp_msg_EmergencyStop>>(*m.participant, estop_qos, eo);
   m.state_writer = std::make_unique<dds::Writer<pp_msg_RobotState>>(*m.participant, service::qos(cfg.dds(), "state"), eo);
   m.status_writer = std::make_unique<dds::Writer<pp_msg_ServiceStatus>>(*m.participant);
   m.stop_guard = std::make_unique<dds::GuardCondition>(*m.participant);

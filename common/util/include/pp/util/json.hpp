@@ -22,7 +22,7 @@ namespace pp::json {
 inline constexpr int kMaxDepth = 64;
 
 /// Parses `text`; throws pp::Error "ORIGIN: invalid JSON: ..." (syntax, number
-/// overflow, bad UTF-8) or "ORIGIN: JSON nested deeper than N levels at byte B".
+/// overflow, bad UTF-8, or "nested deeper than N levels at byte B").
 nlohmann::json parse(std::string_view text, const std::string& origin, int max_depth = kMaxDepth);
 
 /// Reads the file at `path` and parses it (origin = path); "PATH: cannot open" when it cannot be read.

@@ -30,6 +30,9 @@ class EstopLatch {
     kNotEngaged,      ///< release while nothing was engaged (no change)
   };
 
+  /// At most this many distinct holders are recorded (names come from the network).
+  static constexpr size_t kMaxHolders = 64;
+
   explicit EstopLatch(std::vector<std::string> override_sources = {});
 
   /// Applies one EmergencyStop sample from `source`.
@@ -38,7 +41,7 @@ class EstopLatch {
   bool engaged() const noexcept { return !holders_.empty(); }
   /// The sources that hold the stop, sorted.
   const std::set<std::string, std::less<>>& holders() const noexcept { return holders_; }
-  /// Holders lifted by the last kOverridden, for the log.
+  /// Holders (other than the operator) lifted by the last kOverridden, for the log.
   const std::vector<std::string>& overridden() const noexcept { return overridden_; }
   uint64_t releases_refused() const noexcept { return refused_; }
   uint64_t overrides() const noexcept { return overrides_; }
