@@ -7,6 +7,7 @@ if(PP_FASTDDS_INTEROP)
   add_subdirectory(interop)
 endif()
 add_subdirectory(fuzz)  # fuzz targets; here they replay the committed corpora (Fuzz.*)
+add_subdirectory(sanitizers)  # the no-dlclose preload of sanitizer runs (tools/sanitize.sh)
 
 add_executable(pp_test_peer peer.cpp)
 target_link_libraries(pp_test_peer PRIVATE pp_tool_common)

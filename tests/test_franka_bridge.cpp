@@ -838,8 +838,13 @@ TEST(FrankaBridge, AdversarialPublisherBreaksNoLimitAndAnotherCellCausesNoHold) 
                      << "log { level: \"warn\" }\nstatus_period_s: 0.2\nstate_rate_hz: 1000\n"
                      << "chunk_deadline_ms: 200\nchunk_lease_ms: 1000\n";
   pp::ChildProcess svc({PP_TEST_FRANKA_BRIDGE, "--config", cfg}, dir + "/bridge.txt");
+#if defined(__SANITIZE_ADDRESS__)
+  const char* rss_bound = " --max-rss-growth-mb 1024";  // ASan's quarantine keeps freed memory
+#else
+  const char* rss_bound = "";
+#endif
   std::string cmd = std::string(PP_TEST_ADVERSARY) + " --cell cell5 --seconds 12 --foreign-instances 20000" +
-                    " --bridge-pid " + std::to_string(svc.pid()) + " --report " + dir + "/report.txt";
+                    " --bridge-pid " + std::to_string(svc.pid()) + rss_bound + " --report " + dir + "/report.txt";
   for (const auto& a : pp::test::dds_args(opts)) cmd += " '" + a + "'";
   std::string out;
   const int rc = pp::test::run_command("timeout 120 " + cmd, &out);
@@ -870,7 +875,10 @@ TEST(FrankaBridge, AdversarialPublisherBreaksNoLimitAndAnotherCellCausesNoHold) 
   EXPECT_EQ(r["accounting_window_rejected_estop"], 500);
   EXPECT_EQ(r["bridge_safety_violations"], 0);
   EXPECT_GE(r["bridge_chunks_rejected_other_cell"], 20000);
+#if !defined(__SANITIZE_ADDRESS__)
+  // (Under ASan its quarantine keeps freed memory: the bound is the ordinary build's.)
   EXPECT_LT(r["bridge_rss_kb_after"] - r["bridge_rss_kb_before"], 30 * 1024);
+#endif
   svc.signal(SIGTERM);
   ASSERT_TRUE(svc.wait_for(10000));
   EXPECT_EQ(svc.exit_code(), 0);

@@ -33,7 +33,16 @@ cmake -S "$SRC" -B "$BUILD" -DCMAKE_BUILD_TYPE=Release -DPP_SANITIZE="$KIND" -DP
 cmake --build "$BUILD" -j"$(nproc)"
 
 SUP="$SRC/tests/sanitizers"
-export ASAN_OPTIONS="${ASAN_OPTIONS:-abort_on_error=1:detect_leaks=1:strict_string_checks=1:detect_stack_use_after_return=0}"
+# dlclose does nothing in the tested processes (tests/sanitizers/no_dlclose.c,
+# built by the tree as libpp_no_dlclose.so)
+export LD_PRELOAD="$BUILD/libpp_no_dlclose.so${LD_PRELOAD:+:$LD_PRELOAD}"
+# new_delete_type_mismatch=0: Fast DDS 2.9 deletes its RTPSReader through a
+# base of another size (inside libfastrtps, RTPSReader::~RTPSReader, seen
+# when the interop listener exits); ASan cannot suppress that by name. Our
+# own code is covered by -Wnon-virtual-dtor / -Wdelete-non-virtual-dtor.
+# verify_asan_link_order=0: the no-dlclose library is preloaded before the
+# ASan runtime (the binaries link it; Python, which starts some of them, does not).
+export ASAN_OPTIONS="${ASAN_OPTIONS:-abort_on_error=1:detect_leaks=1:strict_string_checks=1:detect_stack_use_after_return=0:new_delete_type_mismatch=0:verify_asan_link_order=0}"
 export LSAN_OPTIONS="${LSAN_OPTIONS:-suppressions=$SUP/lsan.supp:print_suppressions=0}"
 export UBSAN_OPTIONS="${UBSAN_OPTIONS:-print_stacktrace=1:halt_on_error=1:suppressions=$SUP/ubsan.supp}"
 export TSAN_OPTIONS="${TSAN_OPTIONS:-halt_on_error=1:second_deadlock_stack=1:suppressions=$SUP/tsan.supp}"

@@ -4,8 +4,12 @@
 //
 //   pp_bridge_adversary --cell CELL [--seconds 20] [--seed 1]
 //       [--workspace xmin,xmax,ymin,ymax,zmin,zmax] [--foreign-instances 20000]
-//       [--bridge-pid PID] [--report FILE] [--deadline-ms 100] [--lease-ms 500]
+//       [--bridge-pid PID] [--max-rss-growth-mb 30] [--report FILE] [--deadline-ms 100] [--lease-ms 500]
 //       [--domain N --partition P --cyclone FILE]
+//
+// --max-rss-growth-mb: the bridge's resident memory may grow by at most this
+// over the foreign-id flood (a sanitizer build's allocator keeps freed memory
+// in quarantine and needs a larger bound).
 //
 // --deadline-ms / --lease-ms: what the chunk writer offers; at most the
 // bridge's chunk_deadline_ms / chunk_lease_ms, or DDS does not match them.
@@ -332,6 +336,7 @@ int run(const pp::Args& args) {
   const double seconds = args.get_double("seconds", 20);
   const int foreign = static_cast<int>(args.get_int("foreign-instances", 20'000));
   const long bridge_pid = static_cast<long>(args.get_int("bridge-pid", 0));
+  const long max_rss_growth_kb = static_cast<long>(args.get_int("max-rss-growth-mb", 30)) * 1024;
   const int hostile_per_tick = static_cast<int>(args.get_int("hostile-per-tick", 10));
   const std::string skip = args.get("skip");  // comma-separated hostile class numbers left out
   Limits lim;
@@ -510,7 +515,8 @@ int run(const pp::Args& args) {
     failed.push_back("chunks not accounted for in the emergency-stop window (" + std::to_string(window_sent) + " sent, " +
                      std::to_string(window_outcomes) + " outcomes)");
   }
-  if (rss_before > 0 && rss_after - rss_before > 30 * 1024) failed.push_back("bridge memory grew by more than 30 MB");
+  if (rss_before > 0 && rss_after - rss_before > max_rss_growth_kb)
+    failed.push_back("bridge memory grew by more than " + std::to_string(max_rss_growth_kb / 1024) + " MB");
   for (const auto& f : failed) std::fprintf(stderr, "FAILED: %s\n", f.c_str());
   return failed.empty() ? 0 : 1;
 }
@@ -520,7 +526,7 @@ int run(const pp::Args& args) {
 int main(int argc, char** argv) {
   try {
     pp::Args args(argc, argv,
-                  {"cell", "seconds", "seed", "workspace", "deadline-ms", "lease-ms", "hostile-per-tick", "skip", "foreign-instances", "bridge-pid", "report", "domain",
+                  {"cell", "seconds", "seed", "workspace", "deadline-ms", "lease-ms", "hostile-per-tick", "skip", "foreign-instances", "bridge-pid", "max-rss-growth-mb", "report", "domain",
                    "partition", "cyclone"},
                   {"help"});
     if (args.has("help")) {
