@@ -100,13 +100,21 @@ TEST(HostileInput, HugeUnknownFieldOrEnumNameInATextprotoIsAConfigError) {
   fs::remove_all(dir);
 }
 
-TEST(HostileInput, ModelConfigWithANonPositiveLayerNormEpsilonIsRefused) {
+TEST(HostileInput, ModelConfigWithABadEpsilonOrSizesIsRefused) {
   auto dir = pp::test::temp_dir();
   // Every other field as a real DINOv2 folder has it; eps -1 made NaN features.
   write(dir, "config.json", R"({"model_type": "dinov2", "hidden_size": 96, "num_hidden_layers": 2,
     "num_attention_heads": 3, "mlp_ratio": 4, "patch_size": 14, "image_size": 518, "layer_norm_eps": -1})");
   const std::string e = error_of([&] { pp::models::VitConfig::load(dir); });
   EXPECT_NE(e.find("config.json: key 'layer_norm_eps': expected a finite number > 0"), std::string::npos) << e;
+  // Found by the fuzz run of CI: a huge mlp_ratio overflowed the conversion of the MLP width.
+  write(dir, "config.json", R"({"model_type": "dinov2", "hidden_size": 96, "num_hidden_layers": 2,
+    "num_attention_heads": 3, "mlp_ratio": 1e110, "patch_size": 14, "image_size": 518})");
+  const std::string m = error_of([&] { pp::models::VitConfig::load(dir); });
+  EXPECT_NE(m.find("config.json: key 'mlp_ratio': 96 x "), std::string::npos) << m;
+  write(dir, "config.json", R"({"model_type": "dinov2", "hidden_size": 4611686018427387904, "num_hidden_layers": 2,
+    "num_attention_heads": 3, "mlp_ratio": 4, "patch_size": 14, "image_size": 518})");
+  EXPECT_THROW(pp::models::VitConfig::load(dir), pp::Error);
   fs::remove_all(dir);
 }
 

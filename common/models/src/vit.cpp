@@ -38,8 +38,24 @@ Activation parse_activation(const engine::JsonConfig& j, const std::string& key,
               "': expected \"gelu\", \"gelu_pytorch_tanh\", \"gelu_new\", \"silu\" or \"relu\", got \"" + a + "\"");
 }
 
+// Sizes of a model: positive, and small enough that products of a few of
+// them (tensor shapes, byte counts) stay far from int64 overflow.
+constexpr int64_t kMaxSize = int64_t{1} << 31;
+
 void check_positive(const engine::JsonConfig& j, const std::string& key, int64_t v) {
-  if (v <= 0) throw Error(j.path() + ": key '" + key + "': expected > 0, got " + std::to_string(v));
+  if (v <= 0 || v > kMaxSize)
+    throw Error(j.path() + ": key '" + key + "': expected 1.." + std::to_string(kMaxSize) + ", got " + std::to_string(v));
+}
+
+// hidden * ratio (the MLP width from mlp_ratio) as a size; the ratio is
+// any JSON number, so the product is checked before it becomes an integer
+// (found by tests/fuzz: mlp_ratio 1e110 overflowed the conversion).
+int64_t scaled_size(const engine::JsonConfig& j, const std::string& key, int64_t hidden, double ratio) {
+  const double v = static_cast<double>(hidden) * ratio;
+  if (!std::isfinite(v) || v < 1.0 || v > static_cast<double>(kMaxSize))
+    throw Error(j.path() + ": key '" + key + "': " + std::to_string(hidden) + " x " + std::to_string(ratio) +
+                " is not a size in 1.." + std::to_string(kMaxSize));
+  return static_cast<int64_t>(v);
 }
 
 }  // namespace
@@ -70,7 +86,7 @@ VitConfig VitConfig::load(const std::string& model_dir) {
       throw Error(j.path() + ": key 'hidden_act': expected \"gelu\" (exact), got \"" + j.get_string("hidden_act") +
                   "\"");
     }
-    const int64_t hidden = static_cast<int64_t>(static_cast<double>(c.hidden) * mlp_ratio);
+    const int64_t hidden = scaled_size(j, "mlp_ratio", c.hidden, mlp_ratio);
     // HF Dinov2SwiGLUFFN: int(hidden * 2 / 3) rounded up to a multiple of 8.
     c.mlp_hidden = c.gated ? (static_cast<int64_t>(static_cast<double>(hidden) * 2.0 / 3.0) + 7) / 8 * 8 : hidden;
   } else if (mt == "dinov3_vit" || mt == "DINOv3ViT") {
@@ -131,7 +147,7 @@ VitConfig VitConfig::load(const std::string& model_dir) {
     const bool qkv_bias = j.get_bool("qkv_bias", true);
     c.q_bias = c.k_bias = c.v_bias = qkv_bias;
     c.mlp_act = parse_activation(j, "hidden_act", "gelu");
-    c.mlp_hidden = static_cast<int64_t>(static_cast<double>(c.hidden) * j.get_double("mlp_ratio", 4.0));
+    c.mlp_hidden = scaled_size(j, "mlp_ratio", c.hidden, j.get_double("mlp_ratio", 4.0));
     c.cls = false;
     c.layerscale = false;
     check_positive(j, "tubelet_size", c.tubelet);
