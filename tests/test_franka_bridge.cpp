@@ -697,35 +697,54 @@ std::string bridge_config(const std::string& dir, const pp::dds::ParticipantOpti
   return path;
 }
 
+// What the bridge tests see of a franka-bridge of cell5: a chunk writer
+// offering deadline 400 ms and lease 1 s, an emergency-stop writer, its
+// newest RobotState and its ServiceStatus counters.
+struct BridgeWatch {
+  explicit BridgeWatch(const pp::dds::ParticipantOptions& opts) : part(opts), chunks(part, chunk_qos()), estop(part),
+                                                                   state(part), status(part), ws(part) {
+    ws.on_data(state, [this] {
+      state.take_each([this](const pp_msg_RobotState& s, const dds_sample_info_t&) {
+        if (std::string(s.cell_id) != "cell5") return;
+        last = s;
+        have_state = true;
+      });
+    });
+    ws.on_data(status, [this] {
+      status.take_each([this](const pp_msg_ServiceStatus& s, const dds_sample_info_t&) {
+        if (std::string(s.service_kind) != "franka_bridge") return;
+        for (uint32_t i = 0; i < s.counters._length; ++i) counters[s.counters._buffer[i].name] = s.counters._buffer[i].value;
+      });
+    });
+  }
+  static pp::dds::QosSpec chunk_qos() {
+    pp::dds::QosSpec cq = pp::dds::profile("chunks");
+    cq.deadline_ns = 400 * kMs;
+    cq.lease_ns = 1000 * kMs;
+    return cq;
+  }
+  pp::dds::Participant part;
+  pp::dds::Writer<pp_msg_ActionChunk> chunks;
+  pp::dds::Writer<pp_msg_EmergencyStop> estop;
+  pp::dds::Reader<pp_msg_RobotState> state;
+  pp::dds::Reader<pp_msg_ServiceStatus> status;
+  pp::dds::WaitSet ws;
+  pp_msg_RobotState last{};
+  bool have_state = false;
+  std::map<std::string, uint64_t> counters;
+};
+
 TEST(FrankaBridge, DrivesSimFrankaFromPublishedChunksAndHoldsWhenTheyStop) {
   auto opts = pp::test::isolated();
   const std::string dir = pp::test::temp_dir();
   const std::string cfg = bridge_config(dir, opts, "");
-  pp::dds::Participant part(opts);
-  pp::dds::QosSpec cq = pp::dds::profile("chunks");
-  cq.deadline_ns = 400 * kMs;
-  cq.lease_ns = 1000 * kMs;
-  pp::dds::Writer<pp_msg_ActionChunk> chunks(part, cq);
-  pp::dds::Writer<pp_msg_EmergencyStop> estop(part);
-  pp::dds::Reader<pp_msg_RobotState> state(part);
-  pp::dds::Reader<pp_msg_ServiceStatus> status(part);
-  pp::dds::WaitSet ws(part);
-  pp_msg_RobotState last{};
-  bool have_state = false;
-  ws.on_data(state, [&] {
-    state.take_each([&](const pp_msg_RobotState& s, const dds_sample_info_t&) {
-      if (std::string(s.cell_id) != "cell5") return;
-      last = s;
-      have_state = true;
-    });
-  });
-  std::map<std::string, uint64_t> counters;
-  ws.on_data(status, [&] {
-    status.take_each([&](const pp_msg_ServiceStatus& s, const dds_sample_info_t&) {
-      if (std::string(s.service_kind) != "franka_bridge") return;
-      for (uint32_t i = 0; i < s.counters._length; ++i) counters[s.counters._buffer[i].name] = s.counters._buffer[i].value;
-    });
-  });
+  BridgeWatch b(opts);
+  auto& ws = b.ws;
+  auto& chunks = b.chunks;
+  auto& estop = b.estop;
+  auto& last = b.last;
+  auto& have_state = b.have_state;
+  auto& counters = b.counters;
   pp::ChildProcess svc({PP_TEST_FRANKA_BRIDGE, "--config", cfg}, dir + "/log.txt");
   ASSERT_TRUE(chunks.wait_for_readers(1, 30 * pp::kNsPerS)) << "bridge did not start; log " << dir << "/log.txt";
   ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return have_state; }, 10 * pp::kNsPerS));
@@ -1051,31 +1070,13 @@ TEST(FrankaBridge, OnlyConfiguredProducersDriveAndTakeoverNeedsTheOperator) {
       dir, opts,
       "producer_source_ids: \"policy_trunk\"\nproducer_source_ids: \"policy_trunk_b\"\nproducer_takeover: OPERATOR\n"
       "operator_source_ids: \"operator@console\"\n");
-  pp::dds::Participant part(opts);
-  pp::dds::QosSpec cq = pp::dds::profile("chunks");
-  cq.deadline_ns = 400 * kMs;
-  cq.lease_ns = 1000 * kMs;
-  pp::dds::Writer<pp_msg_ActionChunk> chunks(part, cq);
-  pp::dds::Writer<pp_msg_EmergencyStop> estop(part);
-  pp::dds::Reader<pp_msg_RobotState> state(part);
-  pp::dds::Reader<pp_msg_ServiceStatus> status(part);
-  pp::dds::WaitSet ws(part);
-  pp_msg_RobotState last{};
-  bool have_state = false;
-  ws.on_data(state, [&] {
-    state.take_each([&](const pp_msg_RobotState& s, const dds_sample_info_t&) {
-      if (std::string(s.cell_id) != "cell5") return;
-      last = s;
-      have_state = true;
-    });
-  });
-  std::map<std::string, uint64_t> counters;
-  ws.on_data(status, [&] {
-    status.take_each([&](const pp_msg_ServiceStatus& s, const dds_sample_info_t&) {
-      if (std::string(s.service_kind) != "franka_bridge") return;
-      for (uint32_t i = 0; i < s.counters._length; ++i) counters[s.counters._buffer[i].name] = s.counters._buffer[i].value;
-    });
-  });
+  BridgeWatch b(opts);
+  auto& ws = b.ws;
+  auto& chunks = b.chunks;
+  auto& estop = b.estop;
+  auto& last = b.last;
+  auto& have_state = b.have_state;
+  auto& counters = b.counters;
   pp::ChildProcess svc({PP_TEST_FRANKA_BRIDGE, "--config", cfg}, dir + "/log.txt");
   ASSERT_TRUE(chunks.wait_for_readers(1, 30 * pp::kNsPerS)) << "bridge did not start; log " << dir << "/log.txt";
   ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return have_state; }, 10 * pp::kNsPerS));
