@@ -1121,37 +1121,30 @@ TEST(FrankaBridge, OnlyConfiguredProducersDriveAndTakeoverNeedsTheOperator) {
   send("policy_trunk_b", 0.0);
   ASSERT_TRUE(wait_counter("chunks_rejected_producer", 6));
   EXPECT_EQ(counters["chunks_accepted"], 3u);
-  // A stop engaged and released by someone who is not an operator lifts
-  // that stop but hands nothing on.
-  pp_msg_EmergencyStop e{};
-  pp::msgs::set_string(e.cell_id, "cell5");
-  pp::msgs::set_string(e.reason, "not an operator");
-  pp::msgs::set_header(e.header, "bystander", 1, pp::wall_ns());
-  e.engaged = true;
-  ASSERT_EQ(estop.write(e), pp::dds::Status::kOk);
-  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return last.control_mode == pp_msg_CONTROL_MODE_EMERGENCY_STOP; },
-                                       3 * pp::kNsPerS));
-  pp::msgs::set_header(e.header, "bystander", 2, pp::wall_ns());
-  e.engaged = false;
-  ASSERT_EQ(estop.write(e), pp::dds::Status::kOk);
-  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return last.control_mode != pp_msg_CONTROL_MODE_EMERGENCY_STOP; },
-                                       3 * pp::kNsPerS));
+  // An emergency stop engaged and then released by `source`; true when the
+  // robot stopped and came out of it.
+  auto stop_and_release = [&](const char* source, const char* reason) {
+    pp_msg_EmergencyStop e{};
+    pp::msgs::set_string(e.cell_id, "cell5");
+    pp::msgs::set_string(e.reason, reason);
+    for (const bool engaged : {true, false}) {
+      pp::msgs::set_header(e.header, source, engaged ? 1 : 2, pp::wall_ns());
+      e.engaged = engaged;
+      if (estop.write(e) != pp::dds::Status::kOk) return false;
+      if (!pp::test::dispatch_until(
+              ws, [&] { return (last.control_mode == pp_msg_CONTROL_MODE_EMERGENCY_STOP) == engaged; },
+              3 * pp::kNsPerS))
+        return false;
+    }
+    return true;
+  };
+  // By someone who is not an operator: that stop lifts, nothing is handed on.
+  ASSERT_TRUE(stop_and_release("bystander", "not an operator"));
   send("policy_trunk_b", 0.0);
   ASSERT_TRUE(wait_counter("chunks_rejected_producer", 7));
   EXPECT_EQ(counters["chunks_accepted"], 3u);
   // The operator's action: an emergency stop engaged and released hands the lock on.
-  pp::msgs::set_header(e.header, "operator@console", 1, pp::wall_ns());
-  pp::msgs::set_string(e.cell_id, "cell5");
-  pp::msgs::set_string(e.reason, "handover to policy_trunk_b");
-  e.engaged = true;
-  ASSERT_EQ(estop.write(e), pp::dds::Status::kOk);
-  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return last.control_mode == pp_msg_CONTROL_MODE_EMERGENCY_STOP; },
-                                       3 * pp::kNsPerS));
-  pp::msgs::set_header(e.header, "operator@console", 2, pp::wall_ns());
-  e.engaged = false;
-  ASSERT_EQ(estop.write(e), pp::dds::Status::kOk);
-  ASSERT_TRUE(pp::test::dispatch_until(ws, [&] { return last.control_mode != pp_msg_CONTROL_MODE_EMERGENCY_STOP; },
-                                       3 * pp::kNsPerS));
+  ASSERT_TRUE(stop_and_release("operator@console", "handover to policy_trunk_b"));
   send("policy_trunk_b", 0.0);
   ASSERT_TRUE(wait_counter("chunks_accepted", 4));
   send("policy_trunk", 0.05);
