@@ -37,14 +37,14 @@ int main(int argc, char** argv) {
   try {
     pp::Args args(argc, argv,
                   {"camera-id", "device", "uri", "folder", "width", "height", "fps", "jpeg", "count", "domain",
-                   "partition", "cyclone", "log-level"},
+                   "partition", "cyclone", "topic-names", "log-level"},
                   {"help", "synthetic", "loop"});
     const int sources = args.has("device") + args.has("uri") + args.has("folder") + args.has("synthetic");
     if (args.has("help") || !args.has("camera-id") || sources != 1) {
       std::printf(
           "usage: pp_camera_publish --camera-id CELL/NAME (--device /dev/videoN | --uri URI | --folder DIR | --synthetic)\n"
-          "                         [--width 640] [--height 480] [--fps 30] [--jpeg QUALITY] [--count N] [--loop]\n%s",
-          pp::tools::kDdsFlagsHelp);
+          "                         [--width 640] [--height 480] [--fps 30] [--jpeg QUALITY] [--count N] [--loop]\n%s%s",
+          pp::tools::kDdsFlagsHelp, pp::tools::kTopicNamesHelp);
       return args.has("help") ? 0 : 2;
     }
     pp::log::init("pp_camera_publish", args.get("log-level", "info"));

@@ -30,15 +30,15 @@ int main(int argc, char** argv) {
   try {
     pp::Args args(argc, argv,
                   {"out", "cameras", "cell", "episodes", "sync-tolerance-ms", "state-tolerance-ms", "reorder-window-ms",
-                   "camera-timeout-ms", "gzip", "domain", "partition", "cyclone", "log-level"},
+                   "camera-timeout-ms", "gzip", "domain", "partition", "cyclone", "topic-names", "log-level"},
                   {"help", "no-progress"});
     if (args.has("help") || !args.has("out") || !args.has("cameras")) {
       std::printf(
           "usage: pp_record --out DIR --cameras NAME[,NAME...] [--cell cell0] [--episodes N]\n"
           "                 [--sync-tolerance-ms 20] [--state-tolerance-ms 25] [--reorder-window-ms 300]\n"
-          "                 [--camera-timeout-ms 1000] [--gzip 0..9] [--no-progress] [--log-level info]\n%s"
+          "                 [--camera-timeout-ms 1000] [--gzip 0..9] [--no-progress] [--log-level info]\n%s%s"
           "Records one episode per EpisodeEvent START..END of the cell into DIR (docs/DATASETS.md).\n",
-          pp::tools::kDdsFlagsHelp);
+          pp::tools::kDdsFlagsHelp, pp::tools::kTopicNamesHelp);
       return args.has("help") ? 0 : 2;
     }
     pp::log::init("pp_record", args.get("log-level", "info"));

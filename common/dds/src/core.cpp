@@ -1,4 +1,7 @@
 #include <fstream>
+#include <map>
+#include <memory>
+#include <mutex>
 #include <sstream>
 #include <unistd.h>
 
@@ -229,8 +232,46 @@ Participant::~Participant() {
   release_domain(options_.domain_id);
 }
 
-dds_entity_t Participant::topic(const dds_topic_descriptor_t* descriptor, const std::string& name) {
+std::string wire_topic_name(const std::string& name, ParticipantOptions::TopicNames naming) {
+  return naming == ParticipantOptions::TopicNames::kRos2 ? "rt/" + name : name;
+}
+
+std::string wire_type_name(const std::string& type_name, ParticipantOptions::TopicNames naming) {
+  if (naming != ParticipantOptions::TopicNames::kRos2) return type_name;
+  const auto k = type_name.rfind("::");
+  if (k == std::string::npos) return type_name + "_";
+  return type_name.substr(0, k) + "::dds_::" + type_name.substr(k + 2) + "_";
+}
+
+namespace {
+
+// The descriptor of `d` under `naming`: `d` itself, or a copy (kept for the
+// life of the process, as Cyclone's topics refer to it) that differs only in
+// m_typename. The type's layout, key and XTypes information are unchanged.
+const dds_topic_descriptor_t* named_descriptor(const dds_topic_descriptor_t* d, ParticipantOptions::TopicNames naming) {
+  if (naming == ParticipantOptions::TopicNames::kDds) return d;
+  struct Copy {
+    Copy(const dds_topic_descriptor_t* d, std::string name)
+        : type_name(std::move(name)),
+          descriptor{d->m_size, d->m_align,  d->m_flagset, d->m_nkeys,          type_name.c_str(),
+                     d->m_keys, d->m_nops,   d->m_ops,     d->m_meta,           d->type_information,
+                     d->type_mapping, d->restrict_data_representation} {}
+    const std::string type_name;
+    const dds_topic_descriptor_t descriptor;
+  };
+  static std::mutex mutex;
+  static std::map<const dds_topic_descriptor_t*, std::unique_ptr<Copy>> copies;
+  std::lock_guard<std::mutex> lock(mutex);
+  auto& c = copies[d];
+  if (!c) c = std::make_unique<Copy>(d, wire_type_name(d->m_typename, naming));
+  return &c->descriptor;
+}
+
+}  // namespace
+
+dds_entity_t Participant::topic(const dds_topic_descriptor_t* descriptor, const std::string& logical_name) {
   std::lock_guard<std::mutex> lock(mutex_);
+  const std::string name = wire_topic_name(logical_name, options_.topic_names);
   auto it = topics_.find(name);
   if (it != topics_.end()) {
     if (it->second.first != descriptor) {
@@ -240,16 +281,19 @@ dds_entity_t Participant::topic(const dds_topic_descriptor_t* descriptor, const 
     }
     return it->second.second;
   }
-  dds_entity_t t = check(dds_create_topic(participant_, descriptor, name.c_str(), nullptr, nullptr),
-                         "creating topic '" + name + "' of type " + descriptor->m_typename);
+  const dds_topic_descriptor_t* wire = named_descriptor(descriptor, options_.topic_names);
+  dds_entity_t t = check(dds_create_topic(participant_, wire, name.c_str(), nullptr, nullptr),
+                         "creating topic '" + name + "' of type " + wire->m_typename);
   topics_.emplace(name, std::make_pair(descriptor, t));
   return t;
 }
 
-dds_entity_t Participant::private_topic(const dds_topic_descriptor_t* descriptor, const std::string& name) {
-  (void)topic(descriptor, name);  // the same name-type check as every other endpoint
-  return check(dds_create_topic(participant_, descriptor, name.c_str(), nullptr, nullptr),
-               "creating a private topic entity '" + name + "' of type " + descriptor->m_typename);
+dds_entity_t Participant::private_topic(const dds_topic_descriptor_t* descriptor, const std::string& logical_name) {
+  (void)topic(descriptor, logical_name);  // the same name-type check as every other endpoint
+  const std::string name = wire_topic_name(logical_name, options_.topic_names);
+  const dds_topic_descriptor_t* wire = named_descriptor(descriptor, options_.topic_names);
+  return check(dds_create_topic(participant_, wire, name.c_str(), nullptr, nullptr),
+               "creating a private topic entity '" + name + "' of type " + wire->m_typename);
 }
 
 }  // namespace pp::dds

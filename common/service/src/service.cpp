@@ -22,6 +22,8 @@ dds::ParticipantOptions participant_options(const config::ServiceIdentity& ident
     po.cyclone_config += (po.cyclone_config.empty() ? "" : ",") + d.security_config();
   }
   po.name = identity.service_id();
+  po.topic_names = d.topic_names() == config::DdsConfig::ROS2 ? dds::ParticipantOptions::TopicNames::kRos2
+                                                               : dds::ParticipantOptions::TopicNames::kDds;
   return po;
 }
 

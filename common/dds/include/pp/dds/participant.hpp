@@ -23,7 +23,19 @@ struct ParticipantOptions {
   /// Shown by `ppctl list` (carried in the participant's USER_DATA together
   /// with host and pid).
   std::string name;
+  /// How topics and types are named on the wire. kDds: "pp/patch_features"
+  /// of type "pp::msg::PatchFeatures". kRos2: ROS 2's conventions, so that
+  /// a ROS 2 node can subscribe: "rt/pp/patch_features" of type
+  /// "pp::msg::dds_::PatchFeatures_" (docs/DEPLOY.md has the table). Every
+  /// process of a system must use the same naming.
+  enum class TopicNames { kDds, kRos2 } topic_names = TopicNames::kDds;
 };
+
+/// The wire name of topic `name` under `naming` ("rt/" + name for kRos2).
+std::string wire_topic_name(const std::string& name, ParticipantOptions::TopicNames naming);
+/// The wire type name of IDL type `type_name` ("pp::msg::X") under `naming`
+/// ("pp::msg::dds_::X_" for kRos2, as rosidl names the types of package pp).
+std::string wire_type_name(const std::string& type_name, ParticipantOptions::TopicNames naming);
 
 /// A DDS domain participant with one publisher and one subscriber in the
 /// configured partition. Creating the first participant of a domain in a
