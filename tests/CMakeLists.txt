@@ -50,12 +50,17 @@ target_link_libraries(pp_tests PRIVATE pp::opencv)
 gtest_add_tests(TARGET pp_tests TEST_LIST pp_test_names)
 if(NOT PP_HAVE_FASTDDS_INTEROP)
   list(FILTER pp_test_names EXCLUDE REGEX "^Interop\\.")
-  set_tests_properties(Interop.FastDdsSubscriberDecodesEveryTopicFromCyclone PROPERTIES DISABLED TRUE)
+  set_tests_properties(Interop.FastDdsSubscriberDecodesEveryTopicFromCyclone
+    Interop.FastDdsProfileReceivesNinetyNinePercentOfCameraEncoderFeatures
+    Interop.FastDdsProfileReceivesTwoMegabyteFeaturesAt30Hz Interop.FastDdsReadsEveryTopicUnderRos2Names
+    Interop.ShippedFastDdsProfilesParseAndSetTheDocumentedValues PROPERTIES DISABLED TRUE)
 endif()
 set_tests_properties(${pp_test_names} PROPERTIES TIMEOUT 120)
 # The zero-loss stream and the timing-sensitive event tests run alone, so a
 # parallel ctest does not starve them of the two cores.
 set_tests_properties(FeaturesStream.TwoMegabytesAt30HzZeroLoss Events.DeadlineMissedFiresWhenWriterStops
+  Interop.FastDdsProfileReceivesNinetyNinePercentOfCameraEncoderFeatures Interop.FastDdsProfileReceivesTwoMegabyteFeaturesAt30Hz
+  PpctlTop.ShowsEveryServiceInATerminalUpdatesAndQuitsOnQOrCtrlC PpctlLatency.WritesTheReportOfARunningDemoAndTheDemoWritesItsOwn
   Events.LivelinessLostWhenWriterProcessIsKilled
   CameraEncoder.PublishesFeaturesFromSyntheticCamerasAndStopsOnSigterm CameraEncoder.VideoFileImageFolderAndDdsCameras
   CameraEncoder.HotSwapsTheEncoderAtAFrameBoundary

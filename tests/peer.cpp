@@ -7,7 +7,7 @@
 //   pp_test_peer stall          --period-ms MS --samples N  (N samples, then silence until killed)
 //   pp_test_peer chunks         --cell C --source S --count N [--interval-ms MS]
 //       joint-position chunks holding the Panda's ready pose (the bridge accepts them)
-//   pp_test_peer read-features  --duration-s S   prints "received N" (PatchFeatures of any cell)
+//   pp_test_peer read-features  --duration-s S   prints "received N of seq A..B" (PatchFeatures of any cell)
 //
 // plus --domain/--partition/--cyclone. Every mode waits (bounded) for its
 // readers before it writes, and exits non-zero when a write fails.
@@ -184,7 +184,7 @@ int chunks(pp::dds::Participant& p, const pp::Args& args) {
   const double ready[7] = {0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398};
   std::vector<float> a;
   for (int k = 0; k < 10; ++k) {
-    for (double q : ready) a.push_back(static_cast<float>(q));
+    for (double qj : ready) a.push_back(static_cast<float>(qj));
     a.push_back(0.04f);
   }
   const int n = static_cast<int>(args.get_int("count", 10));
@@ -214,10 +214,17 @@ int read_features(pp::dds::Participant& p, const pp::Args& args) {
   pp::dds::Reader<pp_msg_PatchFeatures> r(p);
   pp::dds::WaitSet ws(p);
   size_t n = 0;
-  ws.on_data(r, [&] { r.take_each([&](const pp_msg_PatchFeatures&, const dds_sample_info_t&) { ++n; }); });
+  uint64_t first = 0, last = 0;  // header.seq span (one publisher): the samples sent while this reader listened
+  ws.on_data(r, [&] {
+    r.take_each([&](const pp_msg_PatchFeatures& s, const dds_sample_info_t&) {
+      if (n++ == 0) first = s.header.seq;
+      last = s.header.seq;
+    });
+  });
   const int64_t end = pp::mono_ns() + static_cast<int64_t>(args.get_double("duration-s", 3) * 1e9);
   while (pp::mono_ns() < end) ws.dispatch(100 * pp::kNsPerMs);
-  std::printf("received %zu\n", n);
+  std::printf("received %zu of seq %llu..%llu\n", n, static_cast<unsigned long long>(first),
+              static_cast<unsigned long long>(last));
   return 0;
 }
 
@@ -239,7 +246,7 @@ int wrong_type(pp::dds::Participant& p, const pp::Args& args) {
 int main(int argc, char** argv) {
   try {
     pp::Args args(argc, argv,
-                  {"domain", "partition", "cyclone", "count", "interval-ms", "linger-s", "views", "grid", "dim", "rate",
+                  {"domain", "partition", "cyclone", "topic-names", "count", "interval-ms", "linger-s", "views", "grid", "dim", "rate",
                    "duration-s", "lease-ms", "period-ms", "samples", "cell", "source"},
                   {});
     if (args.positional().size() != 1) {

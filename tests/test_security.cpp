@@ -92,9 +92,9 @@ TEST(Security, OnlyPermittedIdentitiesReadFeaturesAndGetChunksExecuted) {
   // permission may not even create the reader.
   ASSERT_EQ(c.peer("policy_trunk", "read-features --duration-s 3", &out), 0) << out;
   EXPECT_NE(out.find("received "), std::string::npos) << out;
-  EXPECT_EQ(out.find("received 0\n"), std::string::npos) << "the permitted identity got no features: " << out;
+  EXPECT_EQ(out.find("received 0 of"), std::string::npos) << "the permitted identity got no features: " << out;
   ASSERT_EQ(c.peer("", "read-features --duration-s 3", &out), 0) << out;
-  EXPECT_NE(out.find("received 0\n"), std::string::npos) << "features reached an unauthenticated participant: " << out;
+  EXPECT_NE(out.find("received 0 of"), std::string::npos) << "features reached an unauthenticated participant: " << out;
   // An identity with no grant on this domain may not even join it; one that
   // may read only status (an observer) may not read features.
   EXPECT_NE(c.peer("intruder", "read-features --duration-s 1", &out), 0) << out;

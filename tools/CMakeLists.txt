@@ -5,16 +5,22 @@ target_compile_definitions(pp_tool_common INTERFACE
   PP_DEFAULT_CYCLONE_CONFIG="${PP_SOURCE_DIR}/deploy/dds/loopback.xml")
 target_link_libraries(pp_tool_common INTERFACE pp::dds pp::msgs pp::util pp::log pp::warnings)
 
-add_executable(ppctl ppctl/ppctl.cpp)
-target_link_libraries(ppctl PRIVATE pp_tool_common)
+# The DDS monitor of a running system (pp_launch, the demo, ppctl top/latency).
+add_library(pp_monitor STATIC launch/monitor.cpp)
+target_include_directories(pp_monitor PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/launch)
+target_link_libraries(pp_monitor PUBLIC pp_tool_common)
+
+add_executable(ppctl ppctl/ppctl.cpp ppctl/top.cpp)
+target_link_libraries(ppctl PRIVATE pp_tool_common pp_monitor)
+target_compile_definitions(ppctl PRIVATE PP_PLOT_LATENCY="${PP_SOURCE_DIR}/tools/plot_latency.py")
 
 # The launcher: deployment schema, starting/stopping services, the DDS
 # monitor of a running deployment, the demo models.
 pp_add_config_proto(pp_deployment_config launch/deployment.proto)
 target_include_directories(pp_deployment_config PUBLIC ${CMAKE_CURRENT_BINARY_DIR}/launch)
-add_library(pp_launcher STATIC launch/launcher.cpp launch/monitor.cpp launch/demo_models.cpp)
+add_library(pp_launcher STATIC launch/launcher.cpp launch/demo_models.cpp)
 target_include_directories(pp_launcher PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/launch)
-target_link_libraries(pp_launcher PUBLIC pp_deployment_config pp_tool_common pp::models pp::vision pp::config)
+target_link_libraries(pp_launcher PUBLIC pp_deployment_config pp_tool_common pp_monitor pp::models pp::vision pp::config)
 target_compile_definitions(pp_launcher PRIVATE
   PP_BIN_CAMERA_ENCODER="$<TARGET_FILE:pp_camera_encoder_main>"
   PP_BIN_POLICY_TRUNK="$<TARGET_FILE:pp_policy_trunk_main>"
@@ -41,7 +47,7 @@ add_custom_target(pp_demo_models ALL DEPENDS ${PP_DEMO_MODELS_DIR}/vqbet-demo/mo
 add_executable(pp_loopback_demo demo/loopback_demo.cpp)
 target_link_libraries(pp_loopback_demo PRIVATE pp_launcher)
 target_compile_definitions(pp_loopback_demo PRIVATE PP_DEMO_MODELS_DIR="${PP_DEMO_MODELS_DIR}"
-  PP_BIN_RECORD="$<TARGET_FILE:pp_record>")
+  PP_BIN_RECORD="$<TARGET_FILE:pp_record>" PP_PLOT_LATENCY="${PP_SOURCE_DIR}/tools/plot_latency.py")
 add_dependencies(pp_loopback_demo pp_camera_encoder_main pp_policy_trunk_main pp_franka_bridge_main pp_demo_models
   pp_sim_world_main pp_sim_expert_main pp_record)
 

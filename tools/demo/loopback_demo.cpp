@@ -196,6 +196,28 @@ int run_world(const pp::Args& args, const std::string& run_dir) {
 
 }  // namespace
 
+namespace {
+
+// The run's latency report beside its logs: latency.json and timeline.csv,
+// and the PNGs of tools/plot_latency.py when python3-matplotlib is there.
+void write_latency_report(const pp::launch::Monitor& monitor, const std::string& dir, double seconds) {
+  try {
+    monitor.write_latency_report(dir, seconds);
+  } catch (const pp::Error& e) {
+    std::fprintf(stderr, "latency report: %s\n", e.what());
+    return;
+  }
+  std::string pngs;
+  if (std::filesystem::exists(PP_PLOT_LATENCY) && std::filesystem::exists("/usr/bin/python3")) {
+    pp::ChildProcess plot({"/usr/bin/python3", PP_PLOT_LATENCY, dir}, dir + "/plot.log");
+    if (plot.wait_for(120000) && plot.exit_code() == 0) pngs = ", latency_hist.png, latency_timeline.png";
+  }
+  std::printf("latency report: %s (latency.json, timeline.csv%s; tools/plot_latency.py, docs/DEPLOY.md)\n", dir.c_str(),
+              pngs.empty() ? "; no PNG: see plot.log" : pngs.c_str());
+}
+
+}  // namespace
+
 int main(int argc, char** argv) {
   try {
     pp::Args args(argc, argv,
@@ -277,8 +299,10 @@ int main(int argc, char** argv) {
                 std::filesystem::path(policy).filename().string().c_str(),
                 random ? "  models: RANDOM WEIGHTS (demo models: the motion is meaningless)\n" : "", run_dir.c_str());
     std::fflush(stdout);
+    monitor.keep_timeline(1u << 20);
     launcher.start();
     const auto r = pp::launch::watch(launcher, monitor, duration, g_shutdown, !args.has("quiet"));
+    write_latency_report(monitor, run_dir + "/latency", r.seconds);
     const bool flowed = monitor.features() > 0 && monitor.chunks() > 0 && monitor.executed_chunks() > 0;
     if (!flowed) {
       std::fprintf(stderr, "the pipeline did not flow end to end (features %llu, chunks %llu, executed %llu); logs in %s\n",

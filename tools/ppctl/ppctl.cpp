@@ -6,6 +6,8 @@
 //   ppctl encoder swap --target SERVICE --model DIR   hot-swap a camera-encoder's model
 //   ppctl encoder cancel|report --target SERVICE
 //   ppctl clock [--window-s 5] [--max-offset-ms 5]   clock offset of every publishing host
+//   ppctl top                  live view: every service and cell, refreshed each second (q quits)
+//   ppctl latency --seconds N --out DIR   per-stage latency report: JSON, CSV, PNG histograms and timeline
 //
 // Exit codes: 0 ok, 1 nothing received before --timeout, 2 bad usage.
 
@@ -19,6 +21,7 @@
 
 #include "../common/dds_flags.hpp"
 #include "../common/shutdown.hpp"
+#include "top.hpp"
 #include "pp/dds/discovery.hpp"
 #include "pp/dds/endpoint.hpp"
 #include "pp/dds/waitset.hpp"
@@ -35,6 +38,7 @@ namespace {
 
 const char* kUsage =
     "usage: ppctl [flags] list | echo TOPIC | hz TOPIC | encoder swap|cancel|report --target SERVICE [--model DIR]\n"
+    "             | clock | top | latency --out DIR\n"
     "\n"
     "  list              participants, topics, types and endpoints on the domain\n"
     "  echo TOPIC        print a one-line summary of each sample\n"
@@ -47,13 +51,22 @@ const char* kUsage =
     "                    RobotState, ActionChunk, PatchFeatures) over --window-s; the minimum is\n"
     "                    its clock's offset from this host plus the fastest one-way delivery.\n"
     "                    Exit 1 if any |minimum| exceeds --max-offset-ms (default 5)\n"
+    "  top               live view, redrawn every --period-s (1): per service its state, rates,\n"
+    "                    latency percentiles, counters and status age; per cell the robot mode,\n"
+    "                    encoder and policy ids and the stage latencies from capture to executing\n"
+    "                    (recent 256 samples). q or Ctrl-C quits; works over SSH (plain ANSI)\n"
+    "  latency           watch --seconds (10), then write DIR/latency.json (per cell and stage:\n"
+    "                    count, p50/p90/p99/max/mean ms), DIR/timeline.csv and, with\n"
+    "                    python3-matplotlib, DIR/latency_hist.png and DIR/latency_timeline.png\n"
+    "                    (tools/plot_latency.py; --no-plot skips them)\n"
     "  --f16             encoder swap: publish f16 features from the new model\n"
     "\n"
     "TOPIC is a topic name (pp/patch_features) or a type name (PatchFeatures).\n"
     "\n"
     "flags:\n"
     "  --wait-ms MS      list: stop when nothing new was discovered for MS (default 1000)\n"
-    "  --count N         echo: stop after N samples; hz: after N windows (default: until Ctrl-C)\n"
+    "  --count N         echo: stop after N samples; hz: after N windows; top: after N screens\n"
+    "                    (default: until Ctrl-C)\n"
     "  --timeout-s S     stop after S seconds; exit 1 if nothing arrived (default: none)\n"
     "  --window-s S      hz: window length (default 1)\n";
 
@@ -333,11 +346,11 @@ int cmd_encoder(pp::dds::Participant& p, const pp::Args& args) {
 int main(int argc, char** argv) {
   try {
     pp::Args args(argc, argv,
-                  {"domain", "partition", "cyclone", "wait-ms", "count", "timeout-s", "window-s", "target", "model",
-                   "max-offset-ms"},
-                  {"help", "f16"});
+                  {"domain", "partition", "cyclone", "topic-names", "wait-ms", "count", "timeout-s", "window-s", "target", "model",
+                   "max-offset-ms", "period-s", "out", "seconds", "plot-script"},
+                  {"help", "f16", "no-plot"});
     if (args.has("help") || args.positional().empty()) {
-      std::printf("%s%s", kUsage, pp::tools::kDdsFlagsHelp);
+      std::printf("%s%s%s", kUsage, pp::tools::kDdsFlagsHelp, pp::tools::kTopicNamesHelp);
       return args.has("help") ? 0 : 2;
     }
     const std::string cmd = args.positional()[0];
@@ -353,8 +366,9 @@ int main(int argc, char** argv) {
                      args.positional()[1].c_str(), pp::msgs::topic_names().c_str());
         return 2;
       }
-    } else if (cmd != "list" && cmd != "encoder" && cmd != "clock") {
-      std::fprintf(stderr, "ppctl: unknown command '%s'; expected list, echo, hz, encoder or clock\n", cmd.c_str());
+    } else if (cmd != "list" && cmd != "encoder" && cmd != "clock" && cmd != "top" && cmd != "latency") {
+      std::fprintf(stderr, "ppctl: unknown command '%s'; expected list, echo, hz, encoder, clock, top or latency\n",
+                   cmd.c_str());
       return 2;
     }
     // Before any DDS thread exists, so that every thread inherits the mask.
@@ -363,6 +377,8 @@ int main(int argc, char** argv) {
     if (cmd == "list") return cmd_list(participant, args);
     if (cmd == "encoder") return cmd_encoder(participant, args);
     if (cmd == "clock") return cmd_clock(participant, args);
+    if (cmd == "top") return pp::tools::cmd_top(participant, args, g_shutdown);
+    if (cmd == "latency") return pp::tools::cmd_latency(participant, args, g_shutdown);
     if (cmd == "echo") return cmd_echo(participant, *info, args);
     return cmd_hz(participant, *info, args);
   } catch (const pp::Error& e) {
