@@ -260,6 +260,7 @@ TEST(PpctlTop, ShowsEveryServiceInATerminalUpdatesAndQuitsOnQOrCtrlC) {
   EXPECT_NE(q.text.find("screen 3"), std::string::npos);  // redrawn, not printed once
   EXPECT_NE(q.text.find("running"), std::string::npos);   // states as words
   EXPECT_NE(q.text.find("encoder dinov2_tiny_reg4"), std::string::npos);
+  EXPECT_NE(q.text.find("watchdogs: chunk deadline missed"), std::string::npos);
 
   PtyRun c = ppctl_top_in_pty(opts, [](const std::string& t) { return t.find("screen 1") != std::string::npos; }, '\x03', 20);
   EXPECT_TRUE(c.exited) << "ppctl top did not exit on Ctrl-C";

@@ -324,6 +324,18 @@ std::string Monitor::screen(int columns) const {
                     static_cast<unsigned long long>(l.count));
       lines.emplace_back(buf);
     }
+    if (s.kind == "franka_bridge") {  // the chunk-stream watchdogs and what they caused
+      auto get = [&](const char* n) {
+        auto it = s.counters.find(n);
+        return static_cast<unsigned long long>(it == s.counters.end() ? 0 : it->second);
+      };
+      std::snprintf(buf, sizeof buf,
+                    "    watchdogs: chunk deadline missed %llu, chunk writer liveliness lost %llu, hold requests %llu, "
+                    "trajectory ends %llu, e-stops %llu, safety violations %llu",
+                    get("deadline_missed"), get("liveliness_lost"), get("hold_requests"), get("trajectory_ends"),
+                    get("emergency_stops"), get("safety_violations"));
+      lines.emplace_back(buf);
+    }
     std::string c = "    counters:";
     for (const auto& [n, v] : s.counters) {
       if (v == 0) continue;
