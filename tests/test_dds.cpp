@@ -12,6 +12,7 @@
 
 #include "pp/dds/discovery.hpp"
 #include "pp/dds/waitset.hpp"
+#include "pp/msgs/chunk_contract.hpp"
 #include "pp/msgs/names.hpp"
 #include "pp/msgs/registry.hpp"
 #include "pp/msgs/sample.hpp"
@@ -441,5 +442,26 @@ TEST(Names, EveryEnumValueHasAWordAndUnknownValuesSaySo) {
   st.control_mode = pp_msg_CONTROL_MODE_DECELERATING;
   const std::string line = pp::msgs::find_topic("RobotState")->summary(&st);
   EXPECT_NE(line.find("robot decelerating"), std::string::npos) << line;
+}
+
+// The chunk contract: the one definition the policy-trunk and the bridge's
+// gate both use.
+TEST(ChunkContract, LayoutPerSpaceStepsAndPeriod) {
+  using pp::msgs::chunk_shape_error;
+  EXPECT_EQ(pp::msgs::chunk_action_dim(pp_msg_ACTION_SPACE_EE_ABSOLUTE_POSE), 7u);
+  EXPECT_EQ(pp::msgs::chunk_action_dim(pp_msg_ACTION_SPACE_EE_DELTA_POSE), 7u);
+  EXPECT_EQ(pp::msgs::chunk_action_dim(pp_msg_ACTION_SPACE_JOINT_POSITION), 8u);
+  EXPECT_EQ(pp::msgs::chunk_action_dim(pp_msg_ACTION_SPACE_JOINT_VELOCITY), 8u);
+  EXPECT_EQ(pp::msgs::chunk_action_dim(static_cast<pp_msg_ActionSpace>(9)), 0u);
+  EXPECT_EQ(chunk_shape_error(pp_msg_ACTION_SPACE_JOINT_POSITION, 64, 8, 1'000'000), "");
+  EXPECT_EQ(chunk_shape_error(pp_msg_ACTION_SPACE_EE_ABSOLUTE_POSE, 1, 7, 1'000'000'000), "");
+  EXPECT_EQ(chunk_shape_error(pp_msg_ACTION_SPACE_EE_ABSOLUTE_POSE, 10, 8, 100'000'000),
+            "action_dim 8, expected 7 for ee absolute pose");
+  EXPECT_EQ(chunk_shape_error(pp_msg_ACTION_SPACE_JOINT_POSITION, 65, 8, 100'000'000), "horizon 65, expected 1..64");
+  EXPECT_EQ(chunk_shape_error(pp_msg_ACTION_SPACE_JOINT_POSITION, 0, 8, 100'000'000), "horizon 0, expected 1..64");
+  EXPECT_EQ(chunk_shape_error(pp_msg_ACTION_SPACE_JOINT_POSITION, 10, 8, 999'999), "dt 999999 ns, expected 1 ms .. 1 s");
+  EXPECT_EQ(chunk_shape_error(pp_msg_ACTION_SPACE_JOINT_POSITION, 10, 8, 1'000'000'001),
+            "dt 1000000001 ns, expected 1 ms .. 1 s");
+  EXPECT_EQ(chunk_shape_error(static_cast<pp_msg_ActionSpace>(9), 10, 8, 100'000'000), "action space 9 is unknown");
 }
 }  // namespace

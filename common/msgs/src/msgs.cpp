@@ -3,6 +3,7 @@
 #include <cstring>
 #include <sstream>
 
+#include "pp/msgs/chunk_contract.hpp"
 #include "pp/msgs/names.hpp"
 #include "pp/msgs/registry.hpp"
 #include "pp/msgs/sample.hpp"
@@ -188,6 +189,20 @@ const char* check(const pp_msg_RobotState& s, bool values) noexcept {
 }
 
 // ------------------------------------------------------------- ActionChunk
+std::string chunk_shape_error(pp_msg_ActionSpace space, uint32_t horizon, uint32_t action_dim, int64_t dt_ns) {
+  const uint32_t dim = chunk_action_dim(space);
+  if (dim == 0) return "action space " + std::to_string(static_cast<int>(space)) + " is unknown";
+  if (action_dim != dim) {
+    return "action_dim " + std::to_string(action_dim) + ", expected " + std::to_string(dim) + " for " + name_of(space);
+  }
+  if (horizon < 1 || horizon > kChunkMaxSteps) {
+    return "horizon " + std::to_string(horizon) + ", expected 1.." + std::to_string(kChunkMaxSteps);
+  }
+  if (dt_ns < kChunkMinDtNs || dt_ns > kChunkMaxDtNs) return "dt " + std::to_string(dt_ns) + " ns, expected 1 ms .. 1 s";
+  return "";
+}
+
+
 size_t size_bytes(const pp_msg_ActionChunk& s) noexcept { return sizeof(s) + seq_bytes(s.payload); }
 const char* check(const pp_msg_ActionChunk& s, bool values) noexcept {
   if (!terminated(s.cell_id) || empty(s.cell_id)) return "cell_id is empty";

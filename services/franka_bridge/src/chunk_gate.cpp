@@ -6,6 +6,7 @@
 #include <cstdint>
 
 #include "pp/franka_bridge/kinematics.hpp"
+#include "pp/msgs/chunk_contract.hpp"
 
 namespace pp::franka_bridge {
 
@@ -105,23 +106,15 @@ Rejection ChunkGate::admit(const pp_msg_ActionChunk& c, const Snapshot& now, int
   if (!restart && c.epoch < epoch_) {
     return reject(Rejection::kEpoch, "epoch " + std::to_string(c.epoch) + " < current " + std::to_string(epoch_));
   }
-  // Shape: the action layout of the space.
+  // Shape: the chunk contract (pp/msgs/chunk_contract.hpp).
+  if (const std::string bad = msgs::chunk_shape_error(c.action_space, c.horizon, c.action_dim, c.dt_ns); !bad.empty()) {
+    return reject(Rejection::kShape, bad);
+  }
   const bool ee = c.action_space == pp_msg_ACTION_SPACE_EE_DELTA_POSE || c.action_space == pp_msg_ACTION_SPACE_EE_ABSOLUTE_POSE;
-  const uint32_t dim = ee ? 7u : 8u;
-  if (c.action_space > pp_msg_ACTION_SPACE_JOINT_VELOCITY) return reject(Rejection::kShape, "unknown action space");
-  if (c.action_dim != dim) {
-    return reject(Rejection::kShape, "action_dim " + std::to_string(c.action_dim) + ", expected " + std::to_string(dim) +
-                                         " for this action space");
-  }
-  if (c.horizon < 1 || c.horizon > kMaxSteps) {
-    return reject(Rejection::kShape, "horizon " + std::to_string(c.horizon) + ", expected 1.." + std::to_string(kMaxSteps));
-  }
+  const uint32_t dim = c.action_dim;
   if (c.payload._length != c.horizon * c.action_dim) {
     return reject(Rejection::kShape, "payload of " + std::to_string(c.payload._length) + " values, expected horizon x action_dim = " +
                                          std::to_string(c.horizon * c.action_dim));
-  }
-  if (c.dt_ns < 1'000'000 || c.dt_ns > 1'000'000'000) {
-    return reject(Rejection::kShape, "dt " + std::to_string(c.dt_ns) + " ns, expected 1 ms .. 1 s");
   }
   const float* a = c.payload._buffer;
   for (uint32_t i = 0; i < c.payload._length; ++i) {

@@ -8,6 +8,7 @@
 #include "pp/dds/waitset.hpp"
 #include "pp/engine/backend.hpp"
 #include "pp/log/log.hpp"
+#include "pp/msgs/chunk_contract.hpp"
 #include "pp/models/policy.hpp"
 #include "pp/msgs/sample.hpp"
 #include "pp/msgs/sim_types.hpp"
@@ -451,19 +452,13 @@ PolicyService::PolicyService(const config::PolicyTrunkConfig& cfg) : impl_(std::
                         std::to_string(c.obs.proprio_dim) +
                         ": the service feeds 7 (joint positions) or 8 (joint positions + gripper width)");
     }
-    {
-      // What the franka-bridge executes: 7 values (xyz, rotation vector,
-      // gripper) for end-effector spaces, 8 (7 joints, gripper) for joint
-      // spaces; at most 64 steps, dt 1 ms .. 1 s.
-      const bool ee = c.action.space == models::ActionSpaceKind::kEeDeltaPose ||
-                      c.action.space == models::ActionSpaceKind::kEeAbsolutePose;
-      const int64_t dim = ee ? 7 : 8;
-      if (c.action.dim != dim || c.action.chunk > 64 || c.action.dt_s < 1e-3 || c.action.dt_s > 1.0) {
-        throw ConfigError("policies[" + std::to_string(i) + "] (" + reg.checkpoint_dir() + "): action dim " +
-                          std::to_string(c.action.dim) + ", chunk " + std::to_string(c.action.chunk) + ", dt " +
-                          std::to_string(c.action.dt_s) + " s; the franka-bridge executes " + models::to_string(c.action.space) +
-                          " chunks of dim " + std::to_string(dim) + ", at most 64 steps, dt 1 ms .. 1 s");
-      }
+    // What the franka-bridge executes (the chunk contract, pp/msgs/chunk_contract.hpp).
+    if (const std::string why = msgs::chunk_shape_error(wire_space(c.action.space), static_cast<uint32_t>(c.action.chunk),
+                                                        static_cast<uint32_t>(c.action.dim),
+                                                        static_cast<int64_t>(std::llround(c.action.dt_s * 1e9)));
+        !why.empty()) {
+      throw ConfigError("policies[" + std::to_string(i) + "] (" + reg.checkpoint_dir() + "): the franka-bridge cannot execute " +
+                        models::to_string(c.action.space) + " chunks of this checkpoint: " + why);
     }
     const int64_t P = c.obs.tokens_per_frame();
     sl.window = std::make_unique<FrameWindow>(c.obs.frames, P * c.obs.token_dim, c.obs.proprio_dim);

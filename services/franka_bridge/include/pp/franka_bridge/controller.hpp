@@ -17,6 +17,7 @@
 #include <type_traits>
 
 #include "pp/franka_bridge/robot.hpp"
+#include "pp/msgs/chunk_contract.hpp"
 
 namespace pp::franka_bridge {
 
@@ -30,7 +31,7 @@ enum class ExecMode : uint8_t {
   kAverage,          ///< VQ-BeT: uniform average of the chunks covering now
 };
 
-constexpr int kMaxSteps = 64;  ///< steps per chunk
+constexpr int kMaxSteps = static_cast<int>(msgs::kChunkMaxSteps);  ///< steps per chunk (the chunk contract)
 constexpr int kMaxPlans = 8;   ///< chunks kept for ensembling
 
 /// A chunk in joint space with absolute times: step k at t0 + k dt.
