@@ -15,6 +15,7 @@
 #include <cstring>
 #include <map>
 #include <set>
+#include <thread>
 
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -29,6 +30,7 @@
 #include "pp/engine/backend.hpp"
 #include "pp/models/vit.hpp"
 #include "pp/util/process.hpp"
+#include "pp/util/time.hpp"
 #include "pp/vision/preprocess.hpp"
 #include "support.hpp"
 
@@ -46,6 +48,48 @@ std::string write_config(const std::string& dir, const pp::dds::ParticipantOptio
                       << "\" cyclone_config: \"" << o.cyclone_config << "\" }\n"
                       << "log { level: \"warn\" }\n" << extra;
   return path;
+}
+
+// The encode loop waits for frames on a FrameSignal instead of polling: a
+// wait ends when a frame comes (also one that came between count() and the
+// wait) or at the deadline, and a capture notifies it for every frame.
+TEST(FrameSignal, WakesOnAFrameNeverMissesOneAndEndsAtTheDeadline) {
+  using pp::camera_encoder::FrameSignal;
+  FrameSignal s;
+  uint64_t seen = s.count();
+  int64_t t0 = pp::mono_ns();
+  EXPECT_FALSE(s.wait_past(seen, t0 + 50 * pp::kNsPerMs));
+  EXPECT_GE(pp::mono_ns() - t0, 45 * pp::kNsPerMs);
+  std::thread t([&] {
+    usleep(20000);
+    s.notify();
+  });
+  t0 = pp::mono_ns();
+  EXPECT_TRUE(s.wait_past(seen, t0 + 5 * pp::kNsPerS));
+  EXPECT_LT(pp::mono_ns() - t0, 2 * pp::kNsPerS);
+  t.join();
+  seen = s.count();
+  s.notify();  // before the wait: not missed
+  EXPECT_TRUE(s.wait_past(seen, pp::mono_ns()));
+
+  pp::config::CameraSource cam;
+  cam.set_id("cam0");
+  cam.set_width(64);
+  cam.set_height(48);
+  cam.set_fps(50);
+  std::vector<std::unique_ptr<pp::camera_encoder::CameraSource>> cams;
+  cams.push_back(pp::camera_encoder::make_camera(cam, nullptr));
+  pp::camera_encoder::MultiViewCapture capture(std::move(cams), &s);
+  std::vector<pp::camera_encoder::Frame> frames;
+  const std::vector<uint64_t> after = {0};
+  int woken = 0;
+  for (int i = 0; i < 5; ++i) {
+    seen = s.count();
+    if (s.wait_past(seen, pp::mono_ns() + 2 * pp::kNsPerS)) ++woken;
+  }
+  EXPECT_EQ(woken, 5);
+  EXPECT_TRUE(capture.latest(frames, after, 0));
+  EXPECT_GE(capture.counters(0).frames, 5u);
 }
 
 TEST(CameraEncoder, PublishesFeaturesFromSyntheticCamerasAndStopsOnSigterm) {

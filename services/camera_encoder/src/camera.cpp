@@ -2,6 +2,7 @@
 
 #include <time.h>
 
+#include <chrono>
 #include <cmath>
 
 #include "pp/util/error.hpp"
@@ -50,7 +51,28 @@ GrabResult SyntheticCamera::grab(Frame& out, int64_t timeout_ns) {
   return GrabResult::kFrame;
 }
 
-MultiViewCapture::MultiViewCapture(std::vector<std::unique_ptr<CameraSource>> cameras) {
+void FrameSignal::notify() {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    ++count_;
+  }
+  cv_.notify_all();
+}
+
+uint64_t FrameSignal::count() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return count_;
+}
+
+bool FrameSignal::wait_past(uint64_t seen, int64_t deadline_ns) const {
+  // steady_clock is CLOCK_MONOTONIC, the clock of mono_ns().
+  const auto deadline = std::chrono::steady_clock::time_point(std::chrono::nanoseconds(deadline_ns));
+  std::unique_lock<std::mutex> lock(mutex_);
+  return cv_.wait_until(lock, deadline, [&] { return count_ > seen; });
+}
+
+MultiViewCapture::MultiViewCapture(std::vector<std::unique_ptr<CameraSource>> cameras, FrameSignal* signal)
+    : signal_(signal) {
   for (auto& c : cameras) {
     auto s = std::make_unique<Slot>();
     s->camera = std::move(c);
@@ -94,22 +116,25 @@ void MultiViewCapture::capture_loop(Slot& slot) {
   Frame frame;
   while (!stop_) {
     const GrabResult r = slot.camera->grab(frame, 100 * kNsPerMs);
-    std::lock_guard<std::mutex> lock(slot.mutex);
-    switch (r) {
-      case GrabResult::kFrame:
-        std::swap(slot.newest, frame);  // keeps both buffers: no allocation once warm
-        ++slot.counters.frames;
-        break;
-      case GrabResult::kTimeout: ++slot.counters.timeouts; break;
-      case GrabResult::kError:
-        ++slot.counters.errors;
-        slot.counters.last_error = slot.camera->last_error();
-        break;
-      case GrabResult::kEnd:
-        slot.counters.ended = true;
-        slot.counters.last_error = slot.camera->last_error();
-        return;
+    {
+      std::lock_guard<std::mutex> lock(slot.mutex);
+      switch (r) {
+        case GrabResult::kFrame:
+          std::swap(slot.newest, frame);  // keeps both buffers: no allocation once warm
+          ++slot.counters.frames;
+          break;
+        case GrabResult::kTimeout: ++slot.counters.timeouts; break;
+        case GrabResult::kError:
+          ++slot.counters.errors;
+          slot.counters.last_error = slot.camera->last_error();
+          break;
+        case GrabResult::kEnd:
+          slot.counters.ended = true;
+          slot.counters.last_error = slot.camera->last_error();
+          return;
+      }
     }
+    if (r == GrabResult::kFrame && signal_ != nullptr) signal_->notify();  // the frame is visible to latest() now
   }
 }
 

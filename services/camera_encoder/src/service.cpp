@@ -256,6 +256,9 @@ struct EncoderService::Impl {
   std::unique_ptr<dds::Writer<pp_msg_ServiceStatus>> status_writer;
   std::unique_ptr<dds::Reader<pp_msg_EncoderCommand>> command_reader;
   std::unique_ptr<dds::Writer<pp_msg_EncoderStatus>> encoder_status_writer;
+  // Notified by every camera thread on each frame: the encode loop waits on
+  // it for a view set (declared before the cells, so it outlives their threads).
+  FrameSignal frames_signal;
   // One per served cell, after the participant: destroyed (camera threads
   // joined) before it, as DDS cameras use its readers.
   std::vector<std::unique_ptr<CellState>> cells;
@@ -383,7 +386,7 @@ EncoderService::EncoderService(const config::CameraEncoderConfig& config)
     }
     std::vector<std::unique_ptr<CameraSource>> cams;
     for (const auto& cam : cc.cameras()) cams.push_back(make_camera(cam, m.participant.get()));
-    cell->capture = std::make_unique<MultiViewCapture>(std::move(cams));
+    cell->capture = std::make_unique<MultiViewCapture>(std::move(cams), &m.frames_signal);
     m.cells.push_back(std::move(cell));
   }
 }
@@ -672,6 +675,7 @@ int EncoderService::run() {
     int64_t batch_deadline = next;
     size_t pending = m.cells.size();
     while (!m.stop && pending > 0 && mono_ns() < batch_deadline) {
+      const uint64_t frames_seen = m.frames_signal.count();  // before looking: a frame arriving meanwhile wakes the wait
       for (auto& cp : m.cells) {
         CellState& c = *cp;
         if (c.done || !c.capture->latest(c.frames, c.last_seq, c.max_skew_ns)) continue;
@@ -693,8 +697,7 @@ int EncoderService::run() {
         batch_deadline = std::min(batch_deadline, mono_ns() + batch_wait);
       }
       if (pending == 0) break;
-      timespec nap{0, 1'000'000};  // frames arrive every few ms: re-check soon
-      nanosleep(&nap, nullptr);
+      m.frames_signal.wait_past(frames_seen, batch_deadline);  // the next frame of any camera, or the deadline
     }
     size_t B = 0;
     for (auto& c : m.cells) {

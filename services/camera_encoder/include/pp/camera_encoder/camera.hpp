@@ -5,6 +5,7 @@
 /// frame of every view.
 
 #include <atomic>
+#include <condition_variable>
 #include <cstdint>
 #include <memory>
 #include <mutex>
@@ -64,10 +65,30 @@ class SyntheticCamera final : public CameraSource {
 /// through `participant`). Throws pp::ConfigError naming the camera.
 std::unique_ptr<CameraSource> make_camera(const config::CameraSource& cfg, dds::Participant* participant);
 
+/// Wakes a consumer when any camera delivered a frame: a counter of
+/// frames and a condition variable, shared by the captures of a service.
+class FrameSignal {
+ public:
+  /// One more frame (any camera); wakes every waiter.
+  void notify();
+  /// Frames so far. Read it before looking at the captures, then wait_past()
+  /// it: a frame that arrives in between is not missed.
+  uint64_t count() const;
+  /// Blocks until count() > `seen` or CLOCK_MONOTONIC reaches `deadline_ns`.
+  /// True if a frame came.
+  bool wait_past(uint64_t seen, int64_t deadline_ns) const;
+
+ private:
+  mutable std::mutex mutex_;
+  mutable std::condition_variable cv_;
+  uint64_t count_ = 0;  // guarded by mutex_
+};
+
 /// Runs every camera on its own thread; keeps the newest frame of each.
 class MultiViewCapture {
  public:
-  explicit MultiViewCapture(std::vector<std::unique_ptr<CameraSource>> cameras);
+  /// `signal` (optional, outliving this) is notified after every new frame.
+  explicit MultiViewCapture(std::vector<std::unique_ptr<CameraSource>> cameras, FrameSignal* signal = nullptr);
   ~MultiViewCapture();
   size_t views() const noexcept { return slots_.size(); }
   const std::string& view_id(size_t i) const { return slots_[i]->camera->id(); }
@@ -95,6 +116,7 @@ class MultiViewCapture {
   void run(Slot& slot);
   void capture_loop(Slot& slot);
   std::vector<std::unique_ptr<Slot>> slots_;
+  FrameSignal* signal_;
   std::atomic<bool> stop_{false};
 };
 
