@@ -132,9 +132,9 @@ if(PP_ENGINE_ONLY)
   add_subdirectory(common/vision)
   if(PP_BUILD_TESTS)
     find_package(GTest REQUIRED)
-    add_executable(pp_cuda_tests tests/test_cuda.cpp tests/test_engine.cpp tests/test_encoders.cpp
-      tests/test_policy.cpp tests/test_graphs.cpp tests/test_vision.cpp tests/device_emulation.cpp
-      tests/alloc_counter.cpp tests/support_core.cpp)
+    include(tests/sources.cmake)
+    list(TRANSFORM PP_ENGINE_TEST_SOURCES PREPEND tests/)
+    add_executable(pp_cuda_tests ${PP_ENGINE_TEST_SOURCES})
     target_link_libraries(pp_cuda_tests PRIVATE pp::engine pp::models pp::vision GTest::gtest GTest::gtest_main
       pp::warnings)
     target_compile_definitions(pp_cuda_tests PRIVATE PP_TEST_SOURCE_DIR="${PP_SOURCE_DIR}")

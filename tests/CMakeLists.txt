@@ -12,11 +12,8 @@ add_subdirectory(sanitizers)  # the no-dlclose preload of sanitizer runs (tools/
 add_executable(pp_test_peer peer.cpp)
 target_link_libraries(pp_test_peer PRIVATE pp_tool_common)
 
-add_executable(pp_tests support.cpp support_core.cpp alloc_counter.cpp test_dds.cpp test_config.cpp test_tools.cpp test_engine.cpp test_cuda.cpp test_encoders.cpp test_vision.cpp test_camera_encoder.cpp
-  test_policy.cpp test_policy_trunk.cpp
-  test_franka_bridge.cpp test_pipeline.cpp test_hostile_input.cpp test_security.cpp
-  test_sim_world.cpp test_recorder.cpp test_training.cpp test_teleop.cpp
-  device_emulation.cpp test_graphs.cpp)
+include(sources.cmake)  # one list of test sources for this build and the engine-only one
+add_executable(pp_tests ${PP_ENGINE_TEST_SOURCES} ${PP_SERVICE_TEST_SOURCES})
 target_link_libraries(pp_tests PRIVATE pp::dds pp::msgs pp::config pp::log pp::util pp::engine pp::models pp::vision pp::camera_encoder pp::policy_trunk pp::franka_bridge pp::sim_world pp::sim_expert pp::recorder pp::h5 pp::teleop pp_launcher
   pp::camera_encoder_config pp::policy_trunk_config pp::franka_bridge_config
   GTest::gtest GTest::gtest_main pp::warnings)
