@@ -57,7 +57,7 @@ class Monitor {
   std::string screen(int columns) const;
 
   /// Keep every stage sample (time, cell, stage, value) for the latency
-  /// report, up to `max_rows` (the oldest are kept; `dropped_rows` counts the rest).
+  /// report, up to `max_rows` (the oldest are kept; latency.json's "timeline_dropped" counts the rest).
   void keep_timeline(size_t max_rows);
   /// Writes DIR/latency.json (per cell and stage: count, p50, p90, p99, max,
   /// mean, ms) and DIR/timeline.csv (t_s,cell,stage,ms). Throws pp::Error

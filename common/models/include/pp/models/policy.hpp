@@ -207,7 +207,7 @@ class Policy {
 /// ("pp_random_weights": true).
 void write_random_policy(const std::string& dir, const PolicyConfig& config, uint64_t seed);
 
-/// The paper's configurations (MODELS.md): VQ-BeT real robot (d 384, 8/8,
+/// The paper's configurations (../shared/reference/MODELS.md): VQ-BeT real robot (d 384, 8/8,
 /// T=2, two views x 16x16 DINOv2 patches), VQ-BeT Push-T (d 512, 8/8, T=5,
 /// 256 patches), Diffusion Policy Push-T (trunk and denoiser d 256, 8 layers,
 /// 4 heads, T=2, 256 patches, horizon 16).

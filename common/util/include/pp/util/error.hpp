@@ -3,7 +3,7 @@
 /// The project's exception base. Set-up and configuration errors throw a
 /// subclass of pp::Error whose message names what was being done (the file,
 /// field, topic, ...), what was expected and what was found. Hot paths never
-/// throw; they return status values (see pp/dds/status.hpp).
+/// throw; they return status values (see pp::dds::Status in pp/dds/error.hpp).
 
 #include <stdexcept>
 #include <string>

@@ -14,7 +14,7 @@ namespace pp::policy_trunk {
 /// What push() made of a frame.
 enum class FrameVerdict {
   kAppended,    ///< next frame of the episode
-  kGap,         ///< appended; frames were missed before it (gap() says how many)
+  kGap,         ///< appended; frames were missed before it (missed() says how many)
   kNewEpisode,  ///< window restarted with this frame (first frame, source restart, long capture gap)
   kDuplicate,   ///< same frame_seq as the newest: dropped
   kOutOfOrder,  ///< older than the newest frame: dropped
