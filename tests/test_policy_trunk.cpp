@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 #include <signal.h>
 
+#include <climits>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -17,6 +18,7 @@
 #include "pp/models/policy.hpp"
 #include "pp/msgs/sample.hpp"
 #include "pp/msgs/types.hpp"
+#include "pp/policy_trunk/admission.hpp"
 #include "pp/policy_trunk/window.hpp"
 #include "pp/util/process.hpp"
 #include "support.hpp"
@@ -25,6 +27,87 @@ using pp::policy_trunk::FrameVerdict;
 using pp::policy_trunk::FrameWindow;
 
 namespace {
+
+// The admission rules in their order, without DDS: each verdict, and how the
+// active policy and its producer change.
+TEST(FeatureAdmission, RulesInOrderActivePolicyAndOneProducerPerCell) {
+  using pp::policy_trunk::Admission;
+  using pp::policy_trunk::FeatureAdmission;
+  using pp::policy_trunk::FeatureFacts;
+  const int64_t s = 1'000'000'000;
+  FeatureAdmission a({s, 300'000'000, 2 * s});  // 1 s ahead, 300 ms old, 2 s producer gap
+  auto facts = [&](int slot, const char* source, int64_t capture, int64_t now) {
+    FeatureFacts f;
+    f.this_cell = true;
+    f.slot = slot;
+    f.source_id = source;
+    f.oldest_capture_ns = capture;
+    f.now_ns = now;
+    return f;
+  };
+  FeatureFacts f = facts(0, "enc_a", 100 * s, 100 * s);
+  f.this_cell = false;
+  EXPECT_EQ(a.decide(f).verdict, Admission::kOtherCell);
+  EXPECT_EQ(a.decide(facts(0, "enc_a", 102 * s, 100 * s)).verdict, Admission::kFuture);  // 2 s ahead
+  EXPECT_EQ(a.decide(facts(-1, "enc_a", 100 * s, 100 * s)).verdict, Admission::kUnknownEncoder);
+  f = facts(0, "enc_a", 100 * s, 100 * s);
+  f.shape_fits = false;
+  EXPECT_EQ(a.decide(f).verdict, Admission::kShape);
+  EXPECT_EQ(a.active(), -1);  // nothing refused activates a policy
+  EXPECT_EQ(a.decide(facts(0, "enc_a", 99 * s, 100 * s)).verdict, Admission::kStale);
+  EXPECT_EQ(a.active(), -1);
+
+  // The first admitted sample activates its policy (a switch) and its producer.
+  auto r = a.decide(facts(0, "enc_a", 100 * s, 100 * s));
+  EXPECT_EQ(r.verdict, Admission::kAdmit);
+  EXPECT_TRUE(r.switched);
+  EXPECT_EQ(a.active(), 0);
+  EXPECT_EQ(a.active_source(), "enc_a");
+  a.accepted("enc_a", 100 * s, true);
+  r = a.decide(facts(0, "enc_a", 100 * s + 1, 100 * s + 1));
+  EXPECT_EQ(r.verdict, Admission::kAdmit);
+  EXPECT_FALSE(r.switched);
+  a.accepted("enc_a", 100 * s + 1, false);
+
+  // A second producer of the same encoder is refused while the first is active,
+  // and served once the first has been quiet for the producer gap.
+  EXPECT_EQ(a.decide(facts(0, "enc_b", 101 * s, 101 * s)).verdict, Admission::kOtherProducer);
+  r = a.decide(facts(0, "enc_b", 103 * s, 103 * s));
+  EXPECT_EQ(r.verdict, Admission::kAdmit);
+  a.accepted("enc_b", 103 * s, true);  // its first frame starts an episode: it is the cell's producer now
+  EXPECT_EQ(a.active_source(), "enc_b");
+
+  // Features of another registered encoder switch the policy; proprioception is waited for.
+  f = facts(1, "enc_b", 103 * s, 103 * s);
+  f.needs_proprio = true;
+  r = a.decide(f);
+  EXPECT_EQ(r.verdict, Admission::kWaitingState);
+  EXPECT_TRUE(r.switched);
+  EXPECT_EQ(a.active(), 1);
+  f.state_fresh = true;
+  EXPECT_EQ(a.decide(f).verdict, Admission::kAdmit);
+
+  // An image goal is routed, not admitted, and changes nothing.
+  f = facts(1, "goal_cam", 103 * s, 103 * s);
+  f.this_cell = false;
+  f.goal_cell = true;
+  EXPECT_EQ(a.decide(f).verdict, Admission::kGoal);
+  EXPECT_EQ(a.active(), 1);
+
+  // The served stream switching to an unregistered encoder deactivates the
+  // policy; another producer's unregistered features do not.
+  r = a.decide(facts(-1, "someone_else", 103 * s, 103 * s));
+  EXPECT_FALSE(r.deactivated);
+  EXPECT_EQ(a.active(), 1);
+  r = a.decide(facts(-1, "enc_b", 103 * s, 103 * s));
+  EXPECT_TRUE(r.deactivated);
+  EXPECT_EQ(a.active(), -1);
+
+  // Stamps at the ends of int64 do not overflow the bounds.
+  EXPECT_EQ(a.decide(facts(0, "enc_b", INT64_MAX, INT64_MAX)).verdict, Admission::kAdmit);
+  EXPECT_EQ(a.decide(facts(0, "enc_b", INT64_MIN, INT64_MIN)).verdict, Admission::kAdmit);
+  EXPECT_STREQ(pp::policy_trunk::to_string(Admission::kOtherProducer), "other producer");
+}
 
 TEST(FrameWindow, AppendsPadsAndDetectsGapsDuplicatesReordersAndEpisodes) {
   const int64_t ms = 1'000'000, gap = 500 * ms;

@@ -14,6 +14,7 @@
 #include "pp/msgs/sim_types.hpp"
 #include "pp/msgs/tensor.hpp"
 #include "pp/msgs/types.hpp"
+#include "pp/policy_trunk/admission.hpp"
 #include "pp/policy_trunk/window.hpp"
 #include "pp/service/service.hpp"
 #include "pp/util/error.hpp"
@@ -72,9 +73,7 @@ struct PolicyService::Impl {
   service::StatusReport report;
   std::string goal_cell;
 
-  int active = -1;         // slot serving the current encoder
-  std::string active_source;  // header.source_id of the stream it serves
-  int64_t last_accepted_ns = 0;
+  FeatureAdmission admission;  // which features reach which window; the active slot and its producer
   uint32_t epoch = 0;      // bumped on every reset and policy switch
   uint64_t chunk_seq = 0;  // header.seq of ActionChunk
   bool pending = false;    // a frame was appended since the last inference
@@ -98,7 +97,9 @@ struct PolicyService::Impl {
   std::string refusal;       // why features are being refused now (cleared by accepted features)
 
   explicit Impl(const config::PolicyTrunkConfig& c)
-      : cfg(c), report(c.identity().service_id(), "policy_trunk", c.identity().cell_id()) {}
+      : cfg(c),
+        report(c.identity().service_id(), "policy_trunk", c.identity().cell_id()),
+        admission({kNsPerS, static_cast<int64_t>(c.max_feature_age_ms() * 1e6), static_cast<int64_t>(c.episode_gap_ms() * 1e6)}) {}
 
   void problem(std::string p) {
     static log::RateLimiter limit(5 * kNsPerS);
@@ -163,104 +164,111 @@ struct PolicyService::Impl {
     reset_episode("episode start");
   }
 
+  // The admission rules are FeatureAdmission's (pp/policy_trunk/admission.hpp);
+  // here: the facts it needs, and what each verdict does (counters, the
+  // status message, window and episode resets, the window itself).
   void on_features(const pp_msg_PatchFeatures& s) {
     const int64_t now = clock_now();
     rate_in.tick(mono_ns(), s.payload._length);
     int64_t oldest = s.capture_ns._buffer[0];
     for (uint32_t v = 1; v < s.capture_ns._length; ++v) oldest = std::min(oldest, s.capture_ns._buffer[v]);
-    const bool is_goal = goal_cell == s.cell_id;
-    if (!is_goal && cfg.identity().cell_id() != s.cell_id) {
-      ++other_cells;
-      return;
+    FeatureFacts f;
+    f.goal_cell = goal_cell == s.cell_id;
+    f.this_cell = cfg.identity().cell_id() == s.cell_id;
+    f.oldest_capture_ns = oldest;
+    f.now_ns = now;
+    f.slot = match(s);
+    f.source_id = s.header.source_id;
+    std::string why;
+    if (f.slot >= 0) {
+      const Slot& sl = slots[static_cast<size_t>(f.slot)];
+      why = shape_mismatch(sl, s);
+      f.shape_fits = why.empty();
+      f.needs_proprio = sl.policy->config().obs.proprio_dim > 0;
+      f.state_fresh = have_state && mono_ns() - state_rx_ns <= static_cast<int64_t>(cfg.max_state_age_ms() * 1e6);
     }
-    if (oldest > now + kNsPerS) {
-      ++future;
-      problem("features from " + std::string(s.header.source_id) + ": capture stamp " +
-              std::to_string((oldest - now) / 1000000) + " ms in the future (clocks not synchronised?)");
-      return;
-    }
-    const int idx = match(s);
-    if (idx < 0) {
-      ++refused_encoder;
-      std::string known;
-      for (const auto& sl : slots) {
-        known += (known.empty() ? "" : ", ") + sl.reg.encoder_id() +
-                 (sl.expected_fingerprint ? "/" + hex(sl.expected_fingerprint) : std::string("/any"));
+    const int before = admission.active();
+    const auto r = admission.decide(f);
+    switch (r.verdict) {
+      case Admission::kOtherCell: ++other_cells; return;
+      case Admission::kFuture:
+        ++future;
+        problem("features from " + std::string(s.header.source_id) + ": capture stamp " +
+                std::to_string((oldest - now) / 1000000) + " ms in the future (clocks not synchronised?)");
+        return;
+      case Admission::kUnknownEncoder: refuse_encoder(s, r.deactivated); return;
+      case Admission::kShape:
+        ++refused_shape;
+        refusal = "refusing features of encoder " + std::string(s.encoder_id) + " for policy " +
+                  slots[static_cast<size_t>(f.slot)].policy->config().policy_id + ": " + why;
+        problem(refusal);
+        return;
+      case Admission::kGoal: take_image_goal(slots[static_cast<size_t>(f.slot)], f.slot, s); return;
+      case Admission::kOtherProducer:
+        ++other_producers;
+        problem("features from '" + std::string(s.header.source_id) + "' dropped: cell " + cfg.identity().cell_id() +
+                " is served from '" + admission.active_source() + "'");
+        return;
+      case Admission::kStale: {
+        ++stale;
+        const int64_t age = now - std::max(oldest, now - int64_t{1'000'000'000'000'000});
+        problem("features " + std::to_string(s.frame_seq) + " are " + std::to_string(age / 1000000) +
+                " ms old (max_feature_age_ms " + std::to_string(static_cast<int64_t>(cfg.max_feature_age_ms())) + ")");
+        return;
       }
-      refusal = "refusing features of encoder " + std::string(s.encoder_id) + " (fingerprint " +
-                hex(s.encoder_fingerprint) + "): no registered policy (registered: " + known + ")";
-      problem(refusal);
-      // The stream being served switched to an unregistered encoder (a hot
-      // swap upstream): the old policy must not act on it. Another producer
-      // on the cell (misconfiguration) does not stop the served stream.
-      if (active >= 0 && !is_goal && active_source == s.header.source_id) {
-        active = -1;
-        reset_episode("unregistered encoder");
-      }
-      return;
+      case Admission::kWaitingState:
+      case Admission::kAdmit: break;
     }
-    Slot& sl = slots[static_cast<size_t>(idx)];
-    const std::string why = shape_mismatch(sl, s);
-    if (!why.empty()) {
-      ++refused_shape;
-      refusal = "refusing features of encoder " + std::string(s.encoder_id) + " for policy " +
-                sl.policy->config().policy_id + ": " + why;
-      problem(refusal);
-      return;
-    }
-    const auto& o = sl.policy->config().obs;
-    if (is_goal) {
-      if (o.goal != models::GoalKind::kImage) return;
-      decode(sl, s, sl.goal.data());
-      if (!sl.have_goal || sl.goal_id != s.frame_seq) {
-        sl.have_goal = true;
-        sl.goal_id = s.frame_seq;
-        if (idx == active) {
-          sl.window->reset();
-          reset_episode("new image goal");
-        }
-      }
-      return;
-    }
-    // One producer per cell at a time: another is served once the current
-    // one has been quiet for episode_gap_ms (a second encoder on the cell is
-    // a misconfiguration or a rogue; interleaving would reset the window on
-    // every frame).
-    if (idx == active && !active_source.empty() && active_source != s.header.source_id &&
-        now < last_accepted_ns + static_cast<int64_t>(cfg.episode_gap_ms() * 1e6)) {
-      ++other_producers;
-      problem("features from '" + std::string(s.header.source_id) + "' dropped: cell " + cfg.identity().cell_id() +
-              " is served from '" + active_source + "'");
-      return;
-    }
-    if (oldest < now - static_cast<int64_t>(cfg.max_feature_age_ms() * 1e6)) {
-      ++stale;
-      const int64_t age = now - std::max(oldest, now - int64_t{1'000'000'000'000'000});
-      problem("features " + std::to_string(s.frame_seq) + " are " + std::to_string(age / 1000000) +
-              " ms old (max_feature_age_ms " + std::to_string(static_cast<int64_t>(cfg.max_feature_age_ms())) + ")");
-      return;
-    }
-    bool bumped = false;
-    if (idx != active) {
-      if (active >= 0 || switches == 0) {
+    Slot& sl = slots[static_cast<size_t>(f.slot)];
+    if (r.switched) {
+      if (before >= 0 || switches == 0) {
         spdlog::info("encoder {} ({}) -> policy {} from {}", s.encoder_id, hex(s.encoder_fingerprint),
                      sl.policy->config().policy_id, sl.reg.checkpoint_dir());
       }
       ++switches;
-      active = idx;
-      active_source = s.header.source_id;
       sl.window->reset();
       reset_episode("policy switch");
-      bumped = true;
     }
-    if (o.proprio_dim > 0) {
-      if (!have_state || mono_ns() - state_rx_ns > static_cast<int64_t>(cfg.max_state_age_ms() * 1e6)) {
-        ++waiting_state;
-        problem("policy " + sl.policy->config().policy_id + " needs proprioception: no RobotState of cell " +
-                cfg.identity().cell_id() + " newer than max_state_age_ms");
-        return;
+    if (r.verdict == Admission::kWaitingState) {
+      ++waiting_state;
+      problem("policy " + sl.policy->config().policy_id + " needs proprioception: no RobotState of cell " +
+              cfg.identity().cell_id() + " newer than max_state_age_ms");
+      return;
+    }
+    append(sl, s, oldest, now, r.switched);
+  }
+
+  void refuse_encoder(const pp_msg_PatchFeatures& s, bool deactivated) {
+    ++refused_encoder;
+    std::string known;
+    for (const auto& sl : slots) {
+      known += (known.empty() ? "" : ", ") + sl.reg.encoder_id() +
+               (sl.expected_fingerprint ? "/" + hex(sl.expected_fingerprint) : std::string("/any"));
+    }
+    refusal = "refusing features of encoder " + std::string(s.encoder_id) + " (fingerprint " +
+              hex(s.encoder_fingerprint) + "): no registered policy (registered: " + known + ")";
+    problem(refusal);
+    // The stream being served switched to an unregistered encoder (a hot
+    // swap upstream): the old policy must not act on it.
+    if (deactivated) reset_episode("unregistered encoder");
+  }
+
+  void take_image_goal(Slot& sl, int idx, const pp_msg_PatchFeatures& s) {
+    if (sl.policy->config().obs.goal != models::GoalKind::kImage) return;
+    decode(sl, s, sl.goal.data());
+    if (!sl.have_goal || sl.goal_id != s.frame_seq) {
+      sl.have_goal = true;
+      sl.goal_id = s.frame_seq;
+      if (idx == admission.active()) {
+        sl.window->reset();
+        reset_episode("new image goal");
       }
     }
+  }
+
+  // The admitted frame into the slot's window (features, then proprioception).
+  void append(Slot& sl, const pp_msg_PatchFeatures& s, int64_t oldest, int64_t now, bool switched) {
+    const auto& o = sl.policy->config().obs;
     const FrameVerdict v = sl.window->push(std::string(s.header.source_id), s.frame_seq, oldest,
                                            static_cast<int64_t>(cfg.episode_gap_ms() * 1e6));
     switch (v) {
@@ -272,8 +280,7 @@ struct PolicyService::Impl {
         return;
       case FrameVerdict::kGap: gaps += sl.window->missed(); break;
       case FrameVerdict::kNewEpisode:
-        if (!bumped) reset_episode("window start");
-        active_source = s.header.source_id;
+        if (!switched) reset_episode("window start");
         break;
       case FrameVerdict::kAppended: break;
     }
@@ -283,8 +290,8 @@ struct PolicyService::Impl {
       for (int j = 0; j < 7; ++j) p[j] = static_cast<float>(state.q_rad[j]);
       if (o.proprio_dim == 8) p[7] = static_cast<float>(state.gripper_width_m);
     }
+    admission.accepted(s.header.source_id, now, v == FrameVerdict::kNewEpisode);
     refusal.clear();
-    last_accepted_ns = now;
     src_seq = s.frame_seq;
     src_fp = s.encoder_fingerprint;
     src_capture_ns = oldest;
@@ -307,7 +314,7 @@ struct PolicyService::Impl {
       if (!sl.have_goal || sl.goal_id != g.goal_id) {
         sl.have_goal = true;
         sl.goal_id = g.goal_id;
-        if (static_cast<int>(i) == active) {
+        if (static_cast<int>(i) == admission.active()) {
           sl.window->reset();
           reset_episode("new goal");
         }
@@ -316,9 +323,9 @@ struct PolicyService::Impl {
   }
 
   void infer() {
-    if (!pending || active < 0) return;
+    if (!pending || admission.active() < 0) return;
     if (accepted_since_infer < cfg.infer_every()) return;
-    Slot& sl = slots[static_cast<size_t>(active)];
+    Slot& sl = slots[static_cast<size_t>(admission.active())];
     const auto& c = sl.policy->config();
     if (c.obs.goal != models::GoalKind::kNone && !sl.have_goal) {
       ++waiting_goal;
@@ -418,7 +425,7 @@ struct PolicyService::Impl {
     std::string msg = last_problem;
     last_problem.clear();
     if (msg.empty()) msg = refusal;
-    if (msg.empty() && active < 0) msg = "no features from a registered encoder yet";
+    if (msg.empty() && admission.active() < 0) msg = "no features from a registered encoder yet";
     r.publish(*status_writer, msg.empty() ? pp_msg_SERVICE_STATE_RUNNING : pp_msg_SERVICE_STATE_DEGRADED, msg,
               window_ns);
   }
