@@ -26,6 +26,11 @@
     <geom name="table" type="box" pos="0.45 0 -0.02" size="0.65 0.6 0.02" material="table" contype="0" conaffinity="0"/>
     <geom name="table_top" type="plane" pos="0.45 0 0" size="0.65 0.6 0.01" rgba="0 0 0 0" contype="1" conaffinity="3"
           friction="0.8 0.01 0.001"/>
-    <camera name="front" pos="1.30 0 0.75" xyaxes="0 1 0 -0.466 0 0.885" fovy="55"/>
+    <!-- The front camera frames the workspace (objects are placed in x 0.38-0.62,
+         y -0.18-0.18): 0.83 m from (0.48, 0, 0.02), 55 degrees down, fovy 45, so
+         at 112 x 112 a 5 cm cube spans about 8 pixels. (Until 2026-12-22 it stood at
+         (1.30, 0, 0.75), 28 degrees down with fovy 55: the table filled the lower
+         third of the image and a cube spanned about 5 pixels at 112.) -->
+    <camera name="front" pos="0.95 0 0.70" xyaxes="0 1 0 -0.822 0 0.568" fovy="45"/>
   </worldbody>
 </mujoco>
