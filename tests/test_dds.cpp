@@ -444,6 +444,34 @@ TEST(Names, EveryEnumValueHasAWordAndUnknownValuesSaySo) {
   EXPECT_NE(line.find("robot decelerating"), std::string::npos) << line;
 }
 
+// Type mismatches are found under either naming: the DDS names and the
+// ROS 2 ones ("rt/pp/x" of "pp::msg::dds_::X_"); the ROS 2 name of a type
+// on its own topic is no conflict.
+TEST(Registry, TypeConflictsUnderBothNamings) {
+  using Naming = pp::dds::ParticipantOptions::TopicNames;
+  EXPECT_EQ(pp::dds::wire_topic_name("pp/robot_state", Naming::kRos2), "rt/pp/robot_state");
+  EXPECT_EQ(pp::dds::wire_type_name("pp::msg::RobotState", Naming::kRos2), "pp::msg::dds_::RobotState_");
+  EXPECT_EQ(pp::dds::wire_type_name("pp::msg::RobotState", Naming::kDds), "pp::msg::RobotState");
+  pp::dds::DiscoverySnapshot snap;
+  auto endpoint = [](const char* topic, const char* type) {
+    pp::dds::EndpointInfo e;
+    e.topic = topic;
+    e.type = type;
+    e.guid = "g";
+    e.is_writer = true;
+    return e;
+  };
+  snap.endpoints.push_back(endpoint("pp/robot_state", "pp::msg::RobotState"));
+  snap.endpoints.push_back(endpoint("rt/pp/robot_state", "pp::msg::dds_::RobotState_"));
+  EXPECT_TRUE(pp::msgs::type_conflicts(snap).empty());
+  snap.endpoints.push_back(endpoint("rt/pp/robot_state", "pp::msg::dds_::PatchFeatures_"));
+  snap.endpoints.push_back(endpoint("pp/robot_state", "pp::msg::dds_::RobotState_"));
+  const auto c = pp::msgs::type_conflicts(snap);
+  ASSERT_EQ(c.size(), 2u);
+  EXPECT_NE(c[0].find("expected type pp::msg::dds_::RobotState_, got pp::msg::dds_::PatchFeatures_"), std::string::npos) << c[0];
+  EXPECT_NE(c[1].find("expected type pp::msg::RobotState, got pp::msg::dds_::RobotState_"), std::string::npos) << c[1];
+}
+
 // The chunk contract: the one definition the policy-trunk and the bridge's
 // gate both use.
 TEST(ChunkContract, LayoutPerSpaceStepsAndPeriod) {

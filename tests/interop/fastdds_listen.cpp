@@ -75,7 +75,8 @@ std::string compare(const fm::PatchFeatures& r, const pp_msg_PatchFeatures& e) {
       r.grid_w() != e.grid_w || r.token_dim() != e.token_dim || r.encoder_fingerprint() != e.encoder_fingerprint)
     return "shape/ids";
   if (!same_bytes(r.capture_ns(), e.capture_ns)) return "capture_ns";
-  if (r.view_ids().size() != e.view_ids._length || r.view_ids()[0] != e.view_ids._buffer[0]) return "view_ids";
+  if (r.view_ids().size() != e.view_ids._length || (!r.view_ids().empty() && r.view_ids()[0] != e.view_ids._buffer[0]))
+    return "view_ids";
   if (!same_bytes(r.payload(), e.payload) || !same_bytes(r.cls(), e.cls)) return "payload/cls";
   return "";
 }
@@ -116,10 +117,14 @@ std::string compare(const fm::EncoderStatus& r, const pp_msg_EncoderStatus& e) {
              : "fingerprint/message/load_ns";
 }
 std::string compare(const fm::ServiceStatus& r, const pp_msg_ServiceStatus& e) {
-  if (r.rates().size() != e.rates._length || r.rates()[0].name() != e.rates._buffer[0].name ||
-      r.rates()[0].rate_hz() != e.rates._buffer[0].rate_hz)
+  if (r.rates().size() != e.rates._length || r.latencies().size() != e.latencies._length ||
+      r.counters().size() != e.counters._length)
+    return "rates/latencies/counters length";
+  if (!r.rates().empty() &&
+      (r.rates()[0].name() != e.rates._buffer[0].name || r.rates()[0].rate_hz() != e.rates._buffer[0].rate_hz))
     return "rates";
-  if (r.latencies()[0].p50_ns() != e.latencies._buffer[0].p50_ns || r.counters()[0].value() != e.counters._buffer[0].value)
+  if ((!r.latencies().empty() && r.latencies()[0].p50_ns() != e.latencies._buffer[0].p50_ns) ||
+      (!r.counters().empty() && r.counters()[0].value() != e.counters._buffer[0].value))
     return "latencies/counters";
   return "";
 }
@@ -186,8 +191,10 @@ void subscribe(fd::DomainParticipant* p, fd::Subscriber* sub, const Names& names
     fd::SampleInfo info;
     while (r->take_next_sample(&sample, &info) == ReturnCode_t::RETCODE_OK) {
       if (!info.valid_data) continue;
-      std::string why = compare(sample, (expected.*make)(sample.header().seq()));
-      if (sample.header().source_id() != "peer") why = "header.source_id";
+      // Another publisher on the domain is not the peer: do not compare.
+      const std::string why = sample.header().source_id() != "peer"
+                                  ? std::string("header.source_id")
+                                  : compare(sample, (expected.*make)(sample.header().seq()));
       std::lock_guard<std::mutex> lock(g_mutex);
       Slot& s = g_slots[name];
       if (why.empty()) {
@@ -205,16 +212,21 @@ void subscribe(fd::DomainParticipant* p, fd::Subscriber* sub, const Names& names
 int check_topics(fd::DomainParticipant* p, fd::Subscriber* sub, const Names& names, double timeout_s) {
   std::vector<std::unique_ptr<fd::DataReaderListener>> keep;
   using S = pp::msgs::Synthetic;
-  subscribe<fm::CameraFrame, fm::CameraFramePubSubType>(p, sub, names, "pp/camera_frame", &S::camera_frame, keep);
-  subscribe<fm::PatchFeatures, fm::PatchFeaturesPubSubType>(p, sub, names, "pp/patch_features", &S::patch_features, keep);
-  subscribe<fm::Goal, fm::GoalPubSubType>(p, sub, names, "pp/goal", &S::goal, keep);
-  subscribe<fm::RobotState, fm::RobotStatePubSubType>(p, sub, names, "pp/robot_state", &S::robot_state, keep);
-  subscribe<fm::ActionChunk, fm::ActionChunkPubSubType>(p, sub, names, "pp/action_chunk", &S::action_chunk, keep);
-  subscribe<fm::EmergencyStop, fm::EmergencyStopPubSubType>(p, sub, names, "pp/emergency_stop", &S::emergency_stop, keep);
-  subscribe<fm::EncoderCommand, fm::EncoderCommandPubSubType>(p, sub, names, "pp/encoder_command", &S::encoder_command,
-                                                              keep);
-  subscribe<fm::EncoderStatus, fm::EncoderStatusPubSubType>(p, sub, names, "pp/encoder_status", &S::encoder_status, keep);
-  subscribe<fm::ServiceStatus, fm::ServiceStatusPubSubType>(p, sub, names, "pp/service_status", &S::service_status, keep);
+  try {
+    subscribe<fm::CameraFrame, fm::CameraFramePubSubType>(p, sub, names, "pp/camera_frame", &S::camera_frame, keep);
+    subscribe<fm::PatchFeatures, fm::PatchFeaturesPubSubType>(p, sub, names, "pp/patch_features", &S::patch_features, keep);
+    subscribe<fm::Goal, fm::GoalPubSubType>(p, sub, names, "pp/goal", &S::goal, keep);
+    subscribe<fm::RobotState, fm::RobotStatePubSubType>(p, sub, names, "pp/robot_state", &S::robot_state, keep);
+    subscribe<fm::ActionChunk, fm::ActionChunkPubSubType>(p, sub, names, "pp/action_chunk", &S::action_chunk, keep);
+    subscribe<fm::EmergencyStop, fm::EmergencyStopPubSubType>(p, sub, names, "pp/emergency_stop", &S::emergency_stop, keep);
+    subscribe<fm::EncoderCommand, fm::EncoderCommandPubSubType>(p, sub, names, "pp/encoder_command", &S::encoder_command,
+                                                                keep);
+    subscribe<fm::EncoderStatus, fm::EncoderStatusPubSubType>(p, sub, names, "pp/encoder_status", &S::encoder_status, keep);
+    subscribe<fm::ServiceStatus, fm::ServiceStatusPubSubType>(p, sub, names, "pp/service_status", &S::service_status, keep);
+  } catch (...) {
+    sub->delete_contained_entities();  // no reader may outlive its listener in `keep`
+    throw;
+  }
 
   const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
   bool all = false;
@@ -298,8 +310,8 @@ int check_features(fd::DomainParticipant* p, fd::Subscriber* sub, const Names& n
     fd::SampleInfo info;
     while (r->take_next_sample(&s, &info) == ReturnCode_t::RETCODE_OK) {
       if (!info.valid_data) continue;
+      std::lock_guard<std::mutex> lock(g_mutex);  // also guards `synthetic`'s buffers
       std::string why = synthetic ? compare(s, synthetic->patch_features(s.header().seq())) : consistency(s);
-      std::lock_guard<std::mutex> lock(g_mutex);
       Stream& st = streams[std::string(s.header().source_id().c_str()) + "/" + s.cell_id().c_str()];
       const auto now = std::chrono::steady_clock::now();
       if (st.received == 0) {

@@ -1,6 +1,7 @@
 #include "monitor.hpp"
 
 #include <algorithm>
+#include <climits>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -51,6 +52,39 @@ struct TimelineRow {
   uint8_t stage;
   int64_t value_ns;
 };
+
+// a - b without overflow (stamps come from the network).
+int64_t diff_ns(int64_t a, int64_t b) {
+  int64_t d = 0;
+  if (__builtin_sub_overflow(a, b, &d)) return a > b ? INT64_MAX : INT64_MIN;
+  return d;
+}
+
+// `s` as a JSON string body: quotes, backslashes and control characters escaped.
+std::string json_escape(const std::string& s) {
+  std::string o;
+  for (unsigned char c : s) {
+    if (c == '"' || c == '\\') {
+      o += '\\';
+      o += static_cast<char>(c);
+    } else if (c < 0x20) {
+      char b[8];
+      std::snprintf(b, sizeof b, "\\u%04x", c);
+      o += b;
+    } else {
+      o += static_cast<char>(c);
+    }
+  }
+  return o;
+}
+
+// `s` as one CSV field: quoted, inner quotes doubled, when it holds a comma, quote or line break.
+std::string csv_field(const std::string& s) {
+  if (s.find_first_of(",\"\r\n") == std::string::npos) return s;
+  std::string o = "\"";
+  for (char c : s) o += c == '"' ? std::string("\"\"") : std::string(1, c);
+  return o + "\"";
+}
 
 std::string ms(int64_t ns) {
   char b[32];
@@ -112,13 +146,21 @@ struct Monitor::Impl {
   uint64_t f_window = 0, c_window = 0;
   int64_t window_start = mono_ns();
 
-  Cell& cell(const std::string& name) {
+  // At most kMaxCells cells are followed (cell ids come from the network;
+  // each costs about 650 kB of windows); samples of further ones are counted.
+  static constexpr size_t kMaxCells = 64;
+  uint64_t cells_dropped = 0;
+  Cell* cell(const std::string& name) {
     auto it = cells.find(name);
     if (it == cells.end()) {
+      if (cells.size() >= kMaxCells) {
+        ++cells_dropped;
+        return nullptr;
+      }
       it = cells.emplace(name, Cell{}).first;
       cell_names.push_back(name);
     }
-    return it->second;
+    return &it->second;
   }
   void record(const std::string& name, Cell& c, Stage s, int64_t v) {
     c.all.w[static_cast<size_t>(s)].record(v);
@@ -167,15 +209,17 @@ Monitor::Monitor(dds::Participant& p) : impl_(std::make_unique<Impl>()) {
       ++impl_->f_window;
       encoder_id_ = s.encoder_id;
       if (s.capture_ns._length == 0) return;
-      Impl::Cell& c = impl_->cell(s.cell_id);
+      Impl::Cell* cp = impl_->cell(s.cell_id);
+      if (cp == nullptr) return;
+      Impl::Cell& c = *cp;
       ++c.features;
       c.encoder_id = s.encoder_id;
       int64_t cap = s.capture_ns._buffer[0];
       for (uint32_t v = 1; v < s.capture_ns._length; ++v) cap = std::min(cap, s.capture_ns._buffer[v]);
       c.f[s.frame_seq % c.f.size()] = {s.frame_seq, cap, s.encode_start_ns, s.encode_end_ns, s.header.publish_ns};
-      impl_->record(s.cell_id, c, Stage::kCaptureToEncode, s.encode_start_ns - cap);
-      impl_->record(s.cell_id, c, Stage::kEncode, s.encode_end_ns - s.encode_start_ns);
-      impl_->record(s.cell_id, c, Stage::kEncodeToPublish, s.header.publish_ns - s.encode_end_ns);
+      impl_->record(s.cell_id, c, Stage::kCaptureToEncode, diff_ns(s.encode_start_ns, cap));
+      impl_->record(s.cell_id, c, Stage::kEncode, diff_ns(s.encode_end_ns, s.encode_start_ns));
+      impl_->record(s.cell_id, c, Stage::kEncodeToPublish, diff_ns(s.header.publish_ns, s.encode_end_ns));
     });
   });
   m.ws->on_data(*m.chunks, [this] {
@@ -183,16 +227,20 @@ Monitor::Monitor(dds::Participant& p) : impl_(std::make_unique<Impl>()) {
       ++n_chunks_;
       ++impl_->c_window;
       const int64_t now = wall_ns();
-      Impl::Cell& c = impl_->cell(s.cell_id);
+      Impl::Cell* cp = impl_->cell(s.cell_id);
+      if (cp == nullptr) return;
+      Impl::Cell& c = *cp;
       ++c.chunks;
       c.policy_id = s.policy_id;
       c.c[s.header.seq % c.c.size()] = {s.header.seq, s.source_features_seq, s.source_capture_ns,
                                         s.inference_start_ns, s.inference_end_ns, s.header.publish_ns, now};
       const FeatureStamps& fs = c.f[s.source_features_seq % c.f.size()];
-      if (fs.seq == s.source_features_seq) impl_->record(s.cell_id, c, Stage::kFeaturesToPolicy, s.inference_start_ns - fs.publish);
-      impl_->record(s.cell_id, c, Stage::kPolicy, s.inference_end_ns - s.inference_start_ns);
-      impl_->record(s.cell_id, c, Stage::kPolicyToPublish, s.header.publish_ns - s.inference_end_ns);
-      impl_->record(s.cell_id, c, Stage::kChunkTransit, now - s.header.publish_ns);
+      if (fs.seq == s.source_features_seq) {
+        impl_->record(s.cell_id, c, Stage::kFeaturesToPolicy, diff_ns(s.inference_start_ns, fs.publish));
+      }
+      impl_->record(s.cell_id, c, Stage::kPolicy, diff_ns(s.inference_end_ns, s.inference_start_ns));
+      impl_->record(s.cell_id, c, Stage::kPolicyToPublish, diff_ns(s.header.publish_ns, s.inference_end_ns));
+      impl_->record(s.cell_id, c, Stage::kChunkTransit, diff_ns(now, s.header.publish_ns));
     });
   });
   m.ws->on_data(*m.state, [this] {
@@ -200,7 +248,9 @@ Monitor::Monitor(dds::Participant& p) : impl_(std::make_unique<Impl>()) {
       ++n_states_;
       robot_mode_ = s.control_mode;
       for (int j = 0; j < 7; ++j) q_[j] = s.q_rad[j];
-      Impl::Cell& c = impl_->cell(s.cell_id);
+      Impl::Cell* cp = impl_->cell(s.cell_id);
+      if (cp == nullptr) return;
+      Impl::Cell& c = *cp;
       c.robot_mode = s.control_mode;
       if (s.active_chunk_seq != 0 && s.active_chunk_seq != c.last_active) {
         c.last_active = s.active_chunk_seq;
@@ -208,8 +258,8 @@ Monitor::Monitor(dds::Participant& p) : impl_(std::make_unique<Impl>()) {
         if (cs.seq == s.active_chunk_seq) {
           ++n_executed_;
           ++c.executed;
-          impl_->record(s.cell_id, c, Stage::kChunkToExecution, s.header.stamp_ns - cs.publish);
-          impl_->record(s.cell_id, c, Stage::kCaptureToExecution, s.header.stamp_ns - cs.capture);
+          impl_->record(s.cell_id, c, Stage::kChunkToExecution, diff_ns(s.header.stamp_ns, cs.publish));
+          impl_->record(s.cell_id, c, Stage::kCaptureToExecution, diff_ns(s.header.stamp_ns, cs.capture));
         }
       }
     });
@@ -364,6 +414,10 @@ std::string Monitor::screen(int columns) const {
   }
   std::string out;
   for (auto& l : lines) {
+    // Ids and messages come from the network: no control character reaches the terminal.
+    for (char& c : l) {
+      if (static_cast<unsigned char>(c) < 0x20 || c == 0x7f) c = '?';
+    }
     if (columns > 0 && static_cast<int>(l.size()) > columns) l.resize(static_cast<size_t>(columns));
     out += l + "\n";
   }
@@ -379,8 +433,10 @@ void Monitor::write_latency_report(const std::string& dir, double duration_s) co
   std::ofstream js(json_path);
   if (!js) throw pp::Error(json_path + ": cannot write");
   char buf[512];
-  std::snprintf(buf, sizeof buf, "{\n  \"duration_s\": %.3f,\n  \"timeline_rows\": %zu,\n  \"timeline_dropped\": %llu,\n",
-                duration_s, m.timeline.size(), static_cast<unsigned long long>(m.timeline_dropped));
+  std::snprintf(buf, sizeof buf,
+                "{\n  \"duration_s\": %.3f,\n  \"timeline_rows\": %zu,\n  \"timeline_dropped\": %llu,\n  \"cells_dropped\": %llu,\n",
+                duration_s, m.timeline.size(), static_cast<unsigned long long>(m.timeline_dropped),
+                static_cast<unsigned long long>(m.cells_dropped));
   js << buf << "  \"stages\": [";
   for (int i = 0; i < kStages; ++i) {
     js << (i ? ", " : "") << "{\"key\": \"" << stage_key(static_cast<Stage>(i)) << "\", \"title\": \""
@@ -389,7 +445,7 @@ void Monitor::write_latency_report(const std::string& dir, double duration_s) co
   js << "],\n  \"cells\": {";
   bool first_cell = true;
   for (const auto& [name, c] : m.cells) {
-    js << (first_cell ? "\n" : ",\n") << "    \"" << name << "\": {";
+    js << (first_cell ? "\n" : ",\n") << "    \"" << json_escape(name) << "\": {";
     first_cell = false;
     for (int i = 0; i < kStages; ++i) {
       const auto s = c.all.w[static_cast<size_t>(i)].summarize();
@@ -411,7 +467,7 @@ void Monitor::write_latency_report(const std::string& dir, double duration_s) co
   const int64_t t0 = m.timeline.empty() ? 0 : m.timeline.front().wall_ns;
   for (const auto& r : m.timeline) {
     std::snprintf(buf, sizeof buf, "%.6f,%s,%s,%.4f\n", static_cast<double>(r.wall_ns - t0) / 1e9,
-                  m.cell_names[r.cell].c_str(), stage_key(static_cast<Stage>(r.stage)),
+                  csv_field(m.cell_names[r.cell]).c_str(), stage_key(static_cast<Stage>(r.stage)),
                   static_cast<double>(r.value_ns) / 1e6);
     csv << buf;
   }

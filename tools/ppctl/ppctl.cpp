@@ -384,5 +384,8 @@ int main(int argc, char** argv) {
   } catch (const pp::Error& e) {
     std::fprintf(stderr, "ppctl: %s\n", e.what());
     return 2;
+  } catch (const std::exception& e) {  // unwinds, so top's terminal is restored
+    std::fprintf(stderr, "ppctl: %s\n", e.what());
+    return 2;
   }
 }

@@ -5,7 +5,9 @@
 #include <termios.h>
 #include <unistd.h>
 
+#include <csignal>
 #include <cstdio>
+#include <cstdlib>
 #include <ctime>
 #include <filesystem>
 #include <string>
@@ -18,6 +20,8 @@ namespace pp::tools {
 
 namespace {
 
+termios g_saved{};  // the terminal's settings before top, for the atexit hook
+
 // Keys without Enter and without echo while alive; Ctrl-C still raises SIGINT.
 class RawTerminal {
  public:
@@ -28,10 +32,16 @@ class RawTerminal {
     t.c_cc[VMIN] = 0;
     t.c_cc[VTIME] = 0;
     active_ = tcsetattr(STDIN_FILENO, TCSANOW, &t) == 0;
+    if (active_) {
+      // Also restored by exit(), which skips this destructor.
+      g_saved = saved_;
+      std::atexit([] { tcsetattr(STDIN_FILENO, TCSANOW, &g_saved); });
+    }
   }
   ~RawTerminal() {
     if (active_) tcsetattr(STDIN_FILENO, TCSANOW, &saved_);
   }
+  bool active() const noexcept { return active_; }
   RawTerminal(const RawTerminal&) = delete;
   RawTerminal& operator=(const RawTerminal&) = delete;
 
@@ -97,9 +107,12 @@ int cmd_top(pp::dds::Participant& participant, const pp::Args& args, Shutdown& s
   const int64_t t0 = mono_ns(), period = static_cast<int64_t>(period_s * 1e9);
   int64_t next = t0;
   long long shown = 0;
+  // A closed pipe (ppctl top | head) ends the loop through a failed write,
+  // not SIGPIPE, so the terminal is restored.
+  std::signal(SIGPIPE, SIG_IGN);
   while (!shutdown.requested()) {
     if (timeout_s > 0 && static_cast<double>(mono_ns() - t0) / 1e9 >= timeout_s) break;
-    if (quit_key()) break;
+    if (raw.active() && quit_key()) break;  // stdin is read only when it is this terminal
     if (mono_ns() >= next) {
       next += period;
       ++shown;
@@ -110,7 +123,7 @@ int cmd_top(pp::dds::Participant& participant, const pp::Args& args, Shutdown& s
       } else {
         std::printf("--- screen %lld %s\n%s", shown, clock_text().c_str(), body.c_str());
       }
-      std::fflush(stdout);
+      if (std::fflush(stdout) != 0 || std::ferror(stdout)) break;  // the reader went away
       if (count > 0 && shown >= count) break;
     }
     monitor.poll(50 * kNsPerMs);

@@ -451,14 +451,18 @@ const TopicInfo* find_topic(std::string_view name) {
 
 std::vector<std::string> type_conflicts(const pp::dds::DiscoverySnapshot& snapshot) {
   std::vector<std::string> out;
+  using Naming = pp::dds::ParticipantOptions::TopicNames;
   for (const auto& e : snapshot.endpoints) {
-    const TopicInfo* t = nullptr;
-    for (const auto& candidate : topics()) {
-      if (e.topic == candidate.topic) t = &candidate;
-    }
-    if (t != nullptr && e.type != t->type_name) {
-      out.push_back(std::string(e.is_writer ? "writer " : "reader ") + e.guid + " on topic '" + e.topic +
-                    "': expected type " + t->type_name + ", got " + e.type);
+    // Our topics under either naming (ROS 2: "rt/pp/x" of type "pp::msg::dds_::X_").
+    for (const auto& t : topics()) {
+      for (Naming n : {Naming::kDds, Naming::kRos2}) {
+        if (e.topic != pp::dds::wire_topic_name(t.topic, n)) continue;
+        const std::string expected = pp::dds::wire_type_name(t.type_name, n);
+        if (e.type != expected) {
+          out.push_back(std::string(e.is_writer ? "writer " : "reader ") + e.guid + " on topic '" + e.topic +
+                        "': expected type " + expected + ", got " + e.type);
+        }
+      }
     }
   }
   return out;
