@@ -243,6 +243,12 @@ size_t count_of(const std::string& text, const std::string& what) {
 // service and the cell's stages, redraws each second, and q (then, in a
 // second run, Ctrl-C) ends it with exit 0 and the terminal restored.
 TEST(PpctlTop, ShowsEveryServiceInATerminalUpdatesAndQuitsOnQOrCtrlC) {
+  {
+    int m = -1, sl = -1;
+    if (openpty(&m, &sl, nullptr, nullptr, nullptr) != 0) GTEST_SKIP() << "no pseudo-terminal on this machine (openpty)";
+    close(m);
+    close(sl);
+  }
   auto opts = pp::test::isolated();
   const std::string dir = pp::test::temp_dir();
   auto demo = start_demo(opts, dir, 45);
