@@ -10,6 +10,7 @@
 #include "pp/msgs/names.hpp"
 #include "pp/msgs/types.hpp"
 #include "pp/util/error.hpp"
+#include "pp/util/saturate.hpp"
 #include "pp/util/time.hpp"
 
 namespace pp::launch {
@@ -52,13 +53,6 @@ struct TimelineRow {
   uint8_t stage;
   int64_t value_ns;
 };
-
-// a - b without overflow (stamps come from the network).
-int64_t diff_ns(int64_t a, int64_t b) {
-  int64_t d = 0;
-  if (__builtin_sub_overflow(a, b, &d)) return a > b ? INT64_MAX : INT64_MIN;
-  return d;
-}
 
 // `s` as a JSON string body: quotes, backslashes and control characters escaped.
 std::string json_escape(const std::string& s) {
@@ -217,9 +211,9 @@ Monitor::Monitor(dds::Participant& p) : impl_(std::make_unique<Impl>()) {
       int64_t cap = s.capture_ns._buffer[0];
       for (uint32_t v = 1; v < s.capture_ns._length; ++v) cap = std::min(cap, s.capture_ns._buffer[v]);
       c.f[s.frame_seq % c.f.size()] = {s.frame_seq, cap, s.encode_start_ns, s.encode_end_ns, s.header.publish_ns};
-      impl_->record(s.cell_id, c, Stage::kCaptureToEncode, diff_ns(s.encode_start_ns, cap));
-      impl_->record(s.cell_id, c, Stage::kEncode, diff_ns(s.encode_end_ns, s.encode_start_ns));
-      impl_->record(s.cell_id, c, Stage::kEncodeToPublish, diff_ns(s.header.publish_ns, s.encode_end_ns));
+      impl_->record(s.cell_id, c, Stage::kCaptureToEncode, sat_sub(s.encode_start_ns, cap));
+      impl_->record(s.cell_id, c, Stage::kEncode, sat_sub(s.encode_end_ns, s.encode_start_ns));
+      impl_->record(s.cell_id, c, Stage::kEncodeToPublish, sat_sub(s.header.publish_ns, s.encode_end_ns));
     });
   });
   m.ws->on_data(*m.chunks, [this] {
@@ -236,11 +230,11 @@ Monitor::Monitor(dds::Participant& p) : impl_(std::make_unique<Impl>()) {
                                         s.inference_start_ns, s.inference_end_ns, s.header.publish_ns, now};
       const FeatureStamps& fs = c.f[s.source_features_seq % c.f.size()];
       if (fs.seq == s.source_features_seq) {
-        impl_->record(s.cell_id, c, Stage::kFeaturesToPolicy, diff_ns(s.inference_start_ns, fs.publish));
+        impl_->record(s.cell_id, c, Stage::kFeaturesToPolicy, sat_sub(s.inference_start_ns, fs.publish));
       }
-      impl_->record(s.cell_id, c, Stage::kPolicy, diff_ns(s.inference_end_ns, s.inference_start_ns));
-      impl_->record(s.cell_id, c, Stage::kPolicyToPublish, diff_ns(s.header.publish_ns, s.inference_end_ns));
-      impl_->record(s.cell_id, c, Stage::kChunkTransit, diff_ns(now, s.header.publish_ns));
+      impl_->record(s.cell_id, c, Stage::kPolicy, sat_sub(s.inference_end_ns, s.inference_start_ns));
+      impl_->record(s.cell_id, c, Stage::kPolicyToPublish, sat_sub(s.header.publish_ns, s.inference_end_ns));
+      impl_->record(s.cell_id, c, Stage::kChunkTransit, sat_sub(now, s.header.publish_ns));
     });
   });
   m.ws->on_data(*m.state, [this] {
@@ -258,8 +252,8 @@ Monitor::Monitor(dds::Participant& p) : impl_(std::make_unique<Impl>()) {
         if (cs.seq == s.active_chunk_seq) {
           ++n_executed_;
           ++c.executed;
-          impl_->record(s.cell_id, c, Stage::kChunkToExecution, diff_ns(s.header.stamp_ns, cs.publish));
-          impl_->record(s.cell_id, c, Stage::kCaptureToExecution, diff_ns(s.header.stamp_ns, cs.capture));
+          impl_->record(s.cell_id, c, Stage::kChunkToExecution, sat_sub(s.header.stamp_ns, cs.publish));
+          impl_->record(s.cell_id, c, Stage::kCaptureToExecution, sat_sub(s.header.stamp_ns, cs.capture));
         }
       }
     });

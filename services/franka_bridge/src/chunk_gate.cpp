@@ -7,6 +7,7 @@
 
 #include "pp/franka_bridge/kinematics.hpp"
 #include "pp/msgs/chunk_contract.hpp"
+#include "pp/util/saturate.hpp"
 
 namespace pp::franka_bridge {
 
@@ -44,13 +45,8 @@ namespace {
 constexpr double kWorkspaceTolerance = 0.01;          // m, on the final joint targets
 constexpr int64_t kProducerQuietNs = 1'000'000'000;   // before another producer is accepted
 
-// Bounds around now saturate at the ends of int64 (now is our clock, but a
-// chunk's stamps may be anything; found by tests/fuzz, messages target).
-int64_t sat_add(int64_t a, int64_t b) noexcept {
-  int64_t r = 0;
-  if (!__builtin_add_overflow(a, b, &r)) return r;
-  return b > 0 ? INT64_MAX : INT64_MIN;
-}
+// Bounds around now saturate at the ends of int64 (pp::sat_add: now is our
+// clock, but a chunk's stamps may be anything; found by tests/fuzz, messages target).
 
 // R(rotvec) * R(pose), positions untouched.
 Pose rotate(const Pose& p, const Vec3& rv) {

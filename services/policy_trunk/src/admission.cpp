@@ -1,18 +1,8 @@
 #include "pp/policy_trunk/admission.hpp"
 
-#include <limits>
+#include "pp/util/saturate.hpp"
 
 namespace pp::policy_trunk {
-
-namespace {
-// a + b for b >= 0, clamped at the end of int64 (stamps come from the network).
-int64_t sat_add(int64_t a, int64_t b) {
-  return a > std::numeric_limits<int64_t>::max() - b ? std::numeric_limits<int64_t>::max() : a + b;
-}
-int64_t sat_sub(int64_t a, int64_t b) {
-  return a < std::numeric_limits<int64_t>::min() + b ? std::numeric_limits<int64_t>::min() : a - b;
-}
-}  // namespace
 
 const char* to_string(Admission a) noexcept {
   switch (a) {
