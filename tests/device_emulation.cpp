@@ -14,8 +14,6 @@
 namespace pp::test {
 
 using pp::engine::Activation;
-using pp::engine::AttentionMask;
-using pp::engine::RopePairing;
 using pp::engine::SamplerStep;
 
 namespace {
@@ -119,66 +117,67 @@ void DeviceLikeBackend::issue(F&& op) {
   }
 }
 
-// Every operator: the CPU backend's, with its arguments captured by value.
-void DeviceLikeBackend::linear(const float* x, int64_t M, int64_t K, int64_t ldx, const float* W, const float* b,
-                               int64_t N, float* y, int64_t ldy, Activation act) {
+// Every operator: the CPU backend's, with its (checked) operands captured by
+// value: views, parameter structs and the mask, as a graph bakes them in.
+using pp::engine::ConstMatrixView;
+using pp::engine::ImageBatch;
+using pp::engine::MatrixView;
+using pp::engine::Norm;
+using pp::engine::RopeParams;
+using pp::engine::RowBroadcast;
+
+void DeviceLikeBackend::do_linear(ConstMatrixView x, ConstMatrixView w, const float* b, MatrixView y, Activation act) {
   auto* c = cpu_.get();
-  issue([=] { c->linear(x, M, K, ldx, W, b, N, y, ldy, act); });
+  issue([=] { c->linear(x, w, b, y, act); });
 }
-void DeviceLikeBackend::layernorm(const float* x, int64_t M, int64_t D, int64_t ldx, const float* gamma,
-                                  const float* beta, float eps, float* y, int64_t ldy) {
+void DeviceLikeBackend::do_layernorm(ConstMatrixView x, const Norm& n, MatrixView y) {
   auto* c = cpu_.get();
-  issue([=] { c->layernorm(x, M, D, ldx, gamma, beta, eps, y, ldy); });
+  issue([=] { c->layernorm(x, n, y); });
 }
-void DeviceLikeBackend::add_scaled_layernorm(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy,
-                                             const float* scale, const float* gamma, const float* beta, float eps,
-                                             float* out, int64_t ldo) {
+void DeviceLikeBackend::do_add_scaled_layernorm(MatrixView x, ConstMatrixView y, const float* scale, const Norm& n,
+                                                MatrixView out) {
   auto* c = cpu_.get();
-  issue([=] { c->add_scaled_layernorm(x, M, D, ldx, y, ldy, scale, gamma, beta, eps, out, ldo); });
+  issue([=] { c->add_scaled_layernorm(x, y, scale, n, out); });
 }
-void DeviceLikeBackend::add_rows(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy, int64_t div,
-                                 int64_t mod) {
+void DeviceLikeBackend::do_add_rows(MatrixView x, ConstMatrixView y, RowBroadcast r) {
   auto* c = cpu_.get();
-  issue([=] { c->add_rows(x, M, D, ldx, y, ldy, div, mod); });
+  issue([=] { c->add_rows(x, y, r); });
 }
-void DeviceLikeBackend::copy(float* dst, const float* src, int64_t n) {
+void DeviceLikeBackend::do_copy(float* dst, const float* src, int64_t n) {
   auto* c = cpu_.get();
   issue([=] { c->copy(dst, src, n); });
 }
-void DeviceLikeBackend::activate(float* x, int64_t n, Activation act) {
+void DeviceLikeBackend::do_activate(float* x, int64_t n, Activation act) {
   auto* c = cpu_.get();
   issue([=] { c->activate(x, n, act); });
 }
-void DeviceLikeBackend::swiglu(const float* x, int64_t M, int64_t H, int64_t ldx, float* y, int64_t ldy) {
+void DeviceLikeBackend::do_swiglu(ConstMatrixView x, MatrixView y) {
   auto* c = cpu_.get();
-  issue([=] { c->swiglu(x, M, H, ldx, y, ldy); });
+  issue([=] { c->swiglu(x, y); });
 }
-void DeviceLikeBackend::add_scaled(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy,
-                                   const float* scale) {
+void DeviceLikeBackend::do_add_scaled(MatrixView x, ConstMatrixView y, const float* scale) {
   auto* c = cpu_.get();
-  issue([=] { c->add_scaled(x, M, D, ldx, y, ldy, scale); });
+  issue([=] { c->add_scaled(x, y, scale); });
 }
-void DeviceLikeBackend::attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v,
-                                  int64_t ldv, int64_t B, int64_t Tq, int64_t Tk, int64_t heads, int64_t head_dim,
-                                  float scale, const AttentionMask& mask, float* out, int64_t ldo) {
+void DeviceLikeBackend::do_attention(ConstMatrixView q, ConstMatrixView k, ConstMatrixView v,
+                                     const pp::engine::AttentionParams& p, MatrixView out) {
   auto* c = cpu_.get();
-  const AttentionMask m = mask;  // by value: the caller's mask may change or go
-  issue([=] { c->attention(q, ldq, k, ldk, v, ldv, B, Tq, Tk, heads, head_dim, scale, m, out, ldo); });
+  const pp::engine::AttentionParams params = p;  // by value: the caller's mask may change or go
+  issue([=] { c->attention(q, k, v, params, out); });
 }
-void DeviceLikeBackend::rope(float* x, int64_t ldx, int64_t B, int64_t T, int64_t first, int64_t heads,
-                             int64_t head_dim, const float* cos, const float* sin, int64_t rot_dims,
-                             RopePairing pairing) {
+void DeviceLikeBackend::do_rope(MatrixView x, const RopeParams& p) {
   auto* c = cpu_.get();
-  issue([=] { c->rope(x, ldx, B, T, first, heads, head_dim, cos, sin, rot_dims, pairing); });
+  const RopeParams params = p;
+  issue([=] { c->rope(x, params); });
 }
-void DeviceLikeBackend::patch_embed(const float* pixels, int64_t B, int64_t C, int64_t H, int64_t W, int64_t p,
-                                    const float* weight, const float* bias, int64_t D, float* scratch, float* out) {
+void DeviceLikeBackend::do_patch_embed(const ImageBatch& images, int64_t patch, ConstMatrixView weight,
+                                       const float* bias, float* scratch, MatrixView out) {
   auto* c = cpu_.get();
-  issue([=] { c->patch_embed(pixels, B, C, H, W, p, weight, bias, D, scratch, out); });
+  const ImageBatch im = images;
+  issue([=] { c->patch_embed(im, patch, weight, bias, scratch, out); });
 }
-
-void DeviceLikeBackend::sampler_step(float* x, const float* eps, int64_t n, const SamplerStep& k,
-                                     const float* noise) {
+void DeviceLikeBackend::do_sampler_step(float* x, const float* eps, int64_t n, const SamplerStep& k,
+                                        const float* noise) {
   auto* c = cpu_.get();
   issue([=] { c->sampler_step(x, eps, n, k, noise); });
 }

@@ -47,30 +47,6 @@ class DeviceLikeBackend final : public pp::engine::Backend {
   std::unique_ptr<pp::engine::Graph> record(const std::function<void()>& enqueue) override;
   void replay(pp::engine::Graph& g) override;
 
-  void linear(const float* x, int64_t M, int64_t K, int64_t ldx, const float* W, const float* b, int64_t N, float* y,
-              int64_t ldy, pp::engine::Activation act) override;
-  void layernorm(const float* x, int64_t M, int64_t D, int64_t ldx, const float* gamma, const float* beta, float eps,
-                 float* y, int64_t ldy) override;
-  void add_scaled_layernorm(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy,
-                            const float* scale, const float* gamma, const float* beta, float eps, float* out,
-                            int64_t ldo) override;
-  void add_rows(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy, int64_t div,
-                int64_t mod) override;
-  void copy(float* dst, const float* src, int64_t n) override;
-  void activate(float* x, int64_t n, pp::engine::Activation act) override;
-  void swiglu(const float* x, int64_t M, int64_t H, int64_t ldx, float* y, int64_t ldy) override;
-  void add_scaled(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy,
-                  const float* scale) override;
-  void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v, int64_t ldv, int64_t B,
-                 int64_t Tq, int64_t Tk, int64_t heads, int64_t head_dim, float scale,
-                 const pp::engine::AttentionMask& mask, float* out, int64_t ldo) override;
-  void rope(float* x, int64_t ldx, int64_t B, int64_t T, int64_t first, int64_t heads, int64_t head_dim,
-            const float* cos, const float* sin, int64_t rot_dims, pp::engine::RopePairing pairing) override;
-  void patch_embed(const float* pixels, int64_t B, int64_t C, int64_t H, int64_t W, int64_t p, const float* weight,
-                   const float* bias, int64_t D, float* scratch, float* out) override;
-  void sampler_step(float* x, const float* eps, int64_t n, const pp::engine::SamplerStep& k,
-                    const float* noise) override;
-
   bool recording() const noexcept { return recording_; }
   /// Operator calls run directly, recorded, and run by replays.
   int64_t eager_ops() const noexcept { return eager_ops_; }
@@ -78,6 +54,25 @@ class DeviceLikeBackend final : public pp::engine::Backend {
   int64_t replayed_ops() const noexcept { return replayed_ops_; }
   int64_t uploads() const noexcept { return uploads_; }
   int64_t downloads() const noexcept { return downloads_; }
+
+ protected:
+  void do_linear(pp::engine::ConstMatrixView x, pp::engine::ConstMatrixView w, const float* b,
+                 pp::engine::MatrixView y, pp::engine::Activation act) override;
+  void do_layernorm(pp::engine::ConstMatrixView x, const pp::engine::Norm& n, pp::engine::MatrixView y) override;
+  void do_add_scaled_layernorm(pp::engine::MatrixView x, pp::engine::ConstMatrixView y, const float* scale,
+                               const pp::engine::Norm& n, pp::engine::MatrixView out) override;
+  void do_add_rows(pp::engine::MatrixView x, pp::engine::ConstMatrixView y, pp::engine::RowBroadcast r) override;
+  void do_copy(float* dst, const float* src, int64_t n) override;
+  void do_activate(float* x, int64_t n, pp::engine::Activation act) override;
+  void do_swiglu(pp::engine::ConstMatrixView x, pp::engine::MatrixView y) override;
+  void do_add_scaled(pp::engine::MatrixView x, pp::engine::ConstMatrixView y, const float* scale) override;
+  void do_attention(pp::engine::ConstMatrixView q, pp::engine::ConstMatrixView k, pp::engine::ConstMatrixView v,
+                    const pp::engine::AttentionParams& p, pp::engine::MatrixView out) override;
+  void do_rope(pp::engine::MatrixView x, const pp::engine::RopeParams& p) override;
+  void do_patch_embed(const pp::engine::ImageBatch& images, int64_t patch, pp::engine::ConstMatrixView weight,
+                      const float* bias, float* scratch, pp::engine::MatrixView out) override;
+  void do_sampler_step(float* x, const float* eps, int64_t n, const pp::engine::SamplerStep& k,
+                       const float* noise) override;
 
  private:
   void refuse_while_recording(const char* what) const;

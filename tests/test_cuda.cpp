@@ -38,6 +38,21 @@ using pp::engine::GemmPrecision;
 using pp::engine::PinnedBuffer;
 using pp::engine::RopePairing;
 using Kind = AttentionMask::Kind;
+using pp::engine::ConstMatrixView;
+using pp::engine::MatrixView;
+
+// Views and parameters for the cases below, which give sizes and strides as
+// numbers.
+ConstMatrixView cv(const float* p, int64_t rows, int64_t cols, int64_t ld) { return ConstMatrixView(p, rows, cols, ld); }
+MatrixView mv(float* p, int64_t rows, int64_t cols, int64_t ld) { return MatrixView(p, rows, cols, ld); }
+pp::engine::AttentionParams attn_params(int64_t batch, int64_t heads, float scale, const AttentionMask& mask) {
+  pp::engine::AttentionParams a;
+  a.batch = batch;
+  a.heads = heads;
+  a.scale = scale;
+  a.mask = mask;
+  return a;
+}
 
 constexpr Activation kActivations[] = {Activation::kNone, Activation::kGeluExact, Activation::kGeluTanh,
                                        Activation::kRelu, Activation::kSilu, Activation::kMish};
@@ -186,8 +201,10 @@ std::pair<std::vector<float>, std::vector<float>> run_linear(const Pair& p, cons
   const auto b = uniform(static_cast<size_t>(c.N), seed + 2);
   std::vector<float> y = uniform(static_cast<size_t>(c.M * ldy), seed + 3);
   DeviceBuffer dx = p.put(x), dW = p.put(W), db = p.put(b), dy = p.put(y);
-  p.cpu->linear(x.data(), c.M, c.K, ldx, W.data(), c.bias ? b.data() : nullptr, c.N, y.data(), ldy, act);
-  p.gpu->linear(dx.data(), c.M, c.K, ldx, dW.data(), c.bias ? db.data() : nullptr, c.N, dy.data(), ldy, act);
+  p.cpu->linear(cv(x.data(), c.M, c.K, ldx), cv(W.data(), c.N, c.K, c.K), c.bias ? b.data() : nullptr,
+                mv(y.data(), c.M, c.N, ldy), act);
+  p.gpu->linear(cv(dx.data(), c.M, c.K, ldx), cv(dW.data(), c.N, c.K, c.K), c.bias ? db.data() : nullptr,
+                mv(dy.data(), c.M, c.N, ldy), act);
   return {y, p.get(dy)};
 }
 
@@ -237,12 +254,12 @@ TEST(CudaLinear, Tf32Fp16Bf16WithinRelativeToleranceAndWeightsCachedOnce) {
     const int64_t M = 64, K = 96, N = 80;
     const auto x = uniform(M * K, 7), W = uniform(N * K, 8);
     DeviceBuffer dx = p.put(x), dW = p.put(W), y1(M * N), y2(M * N), y3(M * N);
-    p.gpu->linear(dx.data(), M, K, K, dW.data(), nullptr, N, y1.data(), N, Activation::kNone);
-    p.gpu->linear(dx.data(), M, K, K, dW.data(), nullptr, N, y2.data(), N, Activation::kNone);
+    p.gpu->linear(cv(dx.data(), M, K, K), cv(dW.data(), N, K, K), nullptr, mv(y1.data(), M, N, N));
+    p.gpu->linear(cv(dx.data(), M, K, K), cv(dW.data(), N, K, K), nullptr, mv(y2.data(), M, N, N));
     p.gpu->clear_weight_cache();
     p.gpu->reserve_linear(M, K);
     p.gpu->prepare_weight(dW.data(), N, K);
-    p.gpu->linear(dx.data(), M, K, K, dW.data(), nullptr, N, y3.data(), N, Activation::kNone);
+    p.gpu->linear(cv(dx.data(), M, K, K), cv(dW.data(), N, K, K), nullptr, mv(y3.data(), M, N, N));
     EXPECT_EQ(p.get(y1), p.get(y2));
     EXPECT_EQ(p.get(y1), p.get(y3));
   }
@@ -264,8 +281,8 @@ TEST(CudaNorm, LayerNormMatchesCpu) {
     const auto g = uniform(c.D, seed++), b = uniform(c.D, seed++);
     auto y = uniform(c.M * ldy, seed++);
     DeviceBuffer dx = p.put(x), dg = p.put(g), db = p.put(b), dy = p.put(y);
-    p.cpu->layernorm(x.data(), c.M, c.D, ldx, g.data(), b.data(), 1e-6f, y.data(), ldy);
-    p.gpu->layernorm(dx.data(), c.M, c.D, ldx, dg.data(), db.data(), 1e-6f, dy.data(), ldy);
+    p.cpu->layernorm(cv(x.data(), c.M, c.D, ldx), {g.data(), b.data(), 1e-6f}, mv(y.data(), c.M, c.D, ldy));
+    p.gpu->layernorm(cv(dx.data(), c.M, c.D, ldx), {dg.data(), db.data(), 1e-6f}, mv(dy.data(), c.M, c.D, ldy));
     EXPECT_TRUE(close(y, p.get(dy), kFp32Tol)) << "M " << c.M << " D " << c.D;
   }
 }
@@ -287,10 +304,11 @@ TEST(CudaNorm, FusedResidualLayerScaleLayerNormMatchesCpu) {
     const auto g = uniform(c.D, seed++), b = uniform(c.D, seed++);
     auto out = uniform(c.M * ldo, seed++);
     DeviceBuffer dx = p.put(x), dy = p.put(y), ds = p.put(s), dg = p.put(g), db = p.put(b), dout = p.put(out);
-    p.cpu->add_scaled_layernorm(x.data(), c.M, c.D, ldx, y.data(), ldy, c.scale ? s.data() : nullptr, g.data(),
-                                b.data(), 1e-6f, out.data(), ldo);
-    p.gpu->add_scaled_layernorm(dx.data(), c.M, c.D, ldx, dy.data(), ldy, c.scale ? ds.data() : nullptr, dg.data(),
-                                db.data(), 1e-6f, dout.data(), ldo);
+    p.cpu->add_scaled_layernorm(mv(x.data(), c.M, c.D, ldx), cv(y.data(), c.M, c.D, ldy), c.scale ? s.data() : nullptr,
+                                {g.data(), b.data(), 1e-6f}, mv(out.data(), c.M, c.D, ldo));
+    p.gpu->add_scaled_layernorm(mv(dx.data(), c.M, c.D, ldx), cv(dy.data(), c.M, c.D, ldy),
+                                c.scale ? ds.data() : nullptr, {dg.data(), db.data(), 1e-6f},
+                                mv(dout.data(), c.M, c.D, ldo));
     EXPECT_TRUE(close(x, p.get(dx), kFp32Tol)) << "residual, M " << c.M << " D " << c.D;
     EXPECT_TRUE(close(out, p.get(dout), kFp32Tol)) << "norm, M " << c.M << " D " << c.D;
   }
@@ -313,8 +331,8 @@ TEST(CudaElementwise, AddRowsCopyActivateSwigluAddScaled) {
     auto x = uniform(r.M * r.ldx, seed++);
     const auto y = uniform(r.mod * r.ldy, seed++);  // rows 0..mod-1 are indexed
     DeviceBuffer dx = p.put(x), dy = p.put(y);
-    p.cpu->add_rows(x.data(), r.M, r.D, r.ldx, y.data(), r.ldy, r.div, r.mod);
-    p.gpu->add_rows(dx.data(), r.M, r.D, r.ldx, dy.data(), r.ldy, r.div, r.mod);
+    p.cpu->add_rows(mv(x.data(), r.M, r.D, r.ldx), cv(y.data(), r.mod, r.D, r.ldy), {r.div, r.mod});
+    p.gpu->add_rows(mv(dx.data(), r.M, r.D, r.ldx), cv(dy.data(), r.mod, r.D, r.ldy), {r.div, r.mod});
     EXPECT_TRUE(close(x, p.get(dx), kFp32Tol)) << "add_rows div " << r.div << " mod " << r.mod;
   }
   // activate, over the range where the activations' tails differ.
@@ -333,8 +351,8 @@ TEST(CudaElementwise, AddRowsCopyActivateSwigluAddScaled) {
     const auto x = uniform(s.M * s.ldx, seed++, -4.0f, 4.0f);
     auto y = uniform(s.M * s.ldy, seed++);
     DeviceBuffer dx = p.put(x), dy = p.put(y);
-    p.cpu->swiglu(x.data(), s.M, s.H, s.ldx, y.data(), s.ldy);
-    p.gpu->swiglu(dx.data(), s.M, s.H, s.ldx, dy.data(), s.ldy);
+    p.cpu->swiglu(cv(x.data(), s.M, 2 * s.H, s.ldx), mv(y.data(), s.M, s.H, s.ldy));
+    p.gpu->swiglu(cv(dx.data(), s.M, 2 * s.H, s.ldx), mv(dy.data(), s.M, s.H, s.ldy));
     EXPECT_TRUE(close(y, p.get(dy), kFp32Tol)) << "swiglu H " << s.H;
   }
   // add_scaled, with and without LayerScale.
@@ -343,8 +361,8 @@ TEST(CudaElementwise, AddRowsCopyActivateSwigluAddScaled) {
     auto x = uniform(M * ldx, seed++);
     const auto y = uniform(M * ldy, seed++), sc = uniform(D, seed++);
     DeviceBuffer dx = p.put(x), dy = p.put(y), dsc = p.put(sc);
-    p.cpu->add_scaled(x.data(), M, D, ldx, y.data(), ldy, with_scale ? sc.data() : nullptr);
-    p.gpu->add_scaled(dx.data(), M, D, ldx, dy.data(), ldy, with_scale ? dsc.data() : nullptr);
+    p.cpu->add_scaled(mv(x.data(), M, D, ldx), cv(y.data(), M, D, ldy), with_scale ? sc.data() : nullptr);
+    p.gpu->add_scaled(mv(dx.data(), M, D, ldx), cv(dy.data(), M, D, ldy), with_scale ? dsc.data() : nullptr);
     EXPECT_TRUE(close(x, p.get(dx), kFp32Tol)) << "add_scaled scale " << with_scale;
   }
   // copy.
@@ -368,8 +386,18 @@ TEST(CudaRope, BothPairingsOnAFusedQkvViewMatchCpu) {
         DeviceBuffer dx = p.put(x), dc = p.put(c), ds = p.put(s);
         // The k part of the fused buffer (columns D..2D), as a model would.
         const int64_t off = heads * hd;
-        p.cpu->rope(x.data() + off, ldx, B, T, first, heads, hd, c.data(), s.data(), R, pairing);
-        p.gpu->rope(dx.data() + off, ldx, B, T, first, heads, hd, dc.data(), ds.data(), R, pairing);
+        pp::engine::RopeParams rp;
+        rp.batch = B;
+        rp.first = first;
+        rp.heads = heads;
+        rp.rot_dims = R;
+        rp.pairing = pairing;
+        rp.cos = c.data();
+        rp.sin = s.data();
+        p.cpu->rope(mv(x.data() + off, B * T, heads * hd, ldx), rp);
+        rp.cos = dc.data();
+        rp.sin = ds.data();
+        p.gpu->rope(mv(dx.data() + off, B * T, heads * hd, ldx), rp);
         EXPECT_TRUE(close(x, p.get(dx), kFp32Tol))
             << (pairing == RopePairing::kHalf ? "half" : "interleaved") << " first " << first << " R " << R;
       }
@@ -391,8 +419,10 @@ TEST(CudaPatchEmbed, MatchesCpu) {
     const auto w = uniform(c.D * K, seed++, -0.1f, 0.1f), b = uniform(c.D, seed++);
     std::vector<float> scratch(rows * K), out(rows * c.D);
     DeviceBuffer dpx = p.put(px), dw = p.put(w), db = p.put(b), dscratch(rows * K), dout(rows * c.D);
-    p.cpu->patch_embed(px.data(), c.B, c.C, c.H, c.W, c.p, w.data(), b.data(), c.D, scratch.data(), out.data());
-    p.gpu->patch_embed(dpx.data(), c.B, c.C, c.H, c.W, c.p, dw.data(), db.data(), c.D, dscratch.data(), dout.data());
+    p.cpu->patch_embed({px.data(), c.B, c.C, c.H, c.W}, c.p, cv(w.data(), c.D, K, K), b.data(), scratch.data(),
+                       mv(out.data(), rows, c.D, c.D));
+    p.gpu->patch_embed({dpx.data(), c.B, c.C, c.H, c.W}, c.p, cv(dw.data(), c.D, K, K), db.data(), dscratch.data(),
+                       mv(dout.data(), rows, c.D, c.D));
     EXPECT_TRUE(close(scratch, p.get(dscratch), 0.0)) << "im2col " << c.H << "x" << c.W;
     EXPECT_TRUE(close(out, p.get(dout), kFp32Tol)) << "patch_embed " << c.H << "x" << c.W;
   }
@@ -455,17 +485,21 @@ struct AttnCase {
   DeviceBuffer dout = p.put(out);
   if (c.fused) {
     DeviceBuffer d = p.put(qkv);
-    p.cpu->attention(qkv.data(), ldq, qkv.data() + koff, ldk, qkv.data() + voff, ldv, c.B, c.Tq, c.Tk, c.heads, c.hd,
-                     scale, mask, out.data(), ldo);
-    p.gpu->attention(d.data() + qoff, ldq, d.data() + koff, ldk, d.data() + voff, ldv, c.B, c.Tq, c.Tk, c.heads, c.hd,
-                     scale, dev_mask, dout.data(), ldo);
+    p.cpu->attention(cv(qkv.data(), c.B * c.Tq, D, ldq), cv(qkv.data() + koff, c.B * c.Tk, D, ldk),
+                     cv(qkv.data() + voff, c.B * c.Tk, D, ldv), attn_params(c.B, c.heads, scale, mask),
+                     mv(out.data(), c.B * c.Tq, D, ldo));
+    p.gpu->attention(cv(d.data() + qoff, c.B * c.Tq, D, ldq), cv(d.data() + koff, c.B * c.Tk, D, ldk),
+                     cv(d.data() + voff, c.B * c.Tk, D, ldv), attn_params(c.B, c.heads, scale, dev_mask),
+                     mv(dout.data(), c.B * c.Tq, D, ldo));
     p.gpu->synchronize();
   } else {
     DeviceBuffer dq = p.put(q), dk = p.put(k), dv = p.put(v);
-    p.cpu->attention(q.data(), ldq, k.data(), ldk, v.data(), ldv, c.B, c.Tq, c.Tk, c.heads, c.hd, scale, mask,
-                     out.data(), ldo);
-    p.gpu->attention(dq.data(), ldq, dk.data(), ldk, dv.data(), ldv, c.B, c.Tq, c.Tk, c.heads, c.hd, scale, dev_mask,
-                     dout.data(), ldo);
+    p.cpu->attention(cv(q.data(), c.B * c.Tq, D, ldq), cv(k.data(), c.B * c.Tk, D, ldk),
+                     cv(v.data(), c.B * c.Tk, D, ldv), attn_params(c.B, c.heads, scale, mask),
+                     mv(out.data(), c.B * c.Tq, D, ldo));
+    p.gpu->attention(cv(dq.data(), c.B * c.Tq, D, ldq), cv(dk.data(), c.B * c.Tk, D, ldk),
+                     cv(dv.data(), c.B * c.Tk, D, ldv), attn_params(c.B, c.heads, scale, dev_mask),
+                     mv(dout.data(), c.B * c.Tq, D, ldo));
     p.gpu->synchronize();
   }
   auto res = close(out, p.get(dout), kFp32Tol);
@@ -551,12 +585,11 @@ TEST(CudaAttention, InvalidArgumentsThrow) {
   DeviceBuffer buf(64 * 64);
   AttentionMask m;
   m.kind = Kind::kExplicit;  // without `allowed`
-  EXPECT_THROW(p.gpu->attention(buf.data(), 64, buf.data(), 64, buf.data(), 64, 1, 4, 4, 1, 64, 1.0f, m, buf.data(), 64),
-               pp::Error);
+  const ConstMatrixView in = cv(buf.data(), 4, 64, 64);
+  EXPECT_THROW(p.gpu->attention(in, in, in, attn_params(1, 1, 1.0f, m), mv(buf.data(), 4, 64, 64)), pp::Error);
   m.kind = Kind::kBlockCausal;
   m.frame_tokens = 0;
-  EXPECT_THROW(p.gpu->attention(buf.data(), 64, buf.data(), 64, buf.data(), 64, 1, 4, 4, 1, 64, 1.0f, m, buf.data(), 64),
-               pp::Error);
+  EXPECT_THROW(p.gpu->attention(in, in, in, attn_params(1, 1, 1.0f, m), mv(buf.data(), 4, 64, 64)), pp::Error);
 }
 
 // ------------------------------------------------------------------ timings
@@ -566,7 +599,7 @@ TEST(CudaAttention, InvalidArgumentsThrow) {
 TEST(CudaTiming, VitSmallOperators) {
   std::string why;
   if (!pp::engine::cuda_available(&why)) GTEST_SKIP() << "no GPU: " << why;
-  const int64_t M = 4 * 257, D = 384, H = 6, hd = 64;
+  const int64_t M = 4 * 257, D = 384, H = 6;  // heads of 64
   auto time_us = [](CudaBackend& be, auto&& op) {
     for (int i = 0; i < 3; ++i) op();
     be.synchronize();
@@ -584,28 +617,34 @@ TEST(CudaTiming, VitSmallOperators) {
     be->upload(y.data(), hx.data(), M * 4 * D);
     be->upload(w.data(), hw.data(), 4 * D * D);
     be->upload(b.data(), hw.data(), 4 * D);
-    const double qkv = time_us(*be, [&] { be->linear(x.data(), M, D, D, w.data(), b.data(), 3 * D, y.data(), 3 * D); });
-    const double fc1 = time_us(
-        *be, [&] { be->linear(x.data(), M, D, D, w.data(), b.data(), 4 * D, y.data(), 4 * D, Activation::kGeluExact); });
-    const double fc2 = time_us(*be, [&] { be->linear(y.data(), M, 4 * D, 4 * D, w.data(), b.data(), D, x.data(), D); });
+    const double qkv = time_us(*be, [&] {
+      be->linear(cv(x.data(), M, D, D), cv(w.data(), 3 * D, D, D), b.data(), mv(y.data(), M, 3 * D, 3 * D));
+    });
+    const double fc1 = time_us(*be, [&] {
+      be->linear(cv(x.data(), M, D, D), cv(w.data(), 4 * D, D, D), b.data(), mv(y.data(), M, 4 * D, 4 * D),
+                 Activation::kGeluExact);
+    });
+    const double fc2 = time_us(*be, [&] {
+      be->linear(cv(y.data(), M, 4 * D, 4 * D), cv(w.data(), D, 4 * D, 4 * D), b.data(), mv(x.data(), M, D, D));
+    });
     std::printf("[ timing ] %s linear M %lld: qkv %.1f us, fc1+gelu %.1f us, fc2 %.1f us\n",
                 pp::engine::to_string(prec), static_cast<long long>(M), qkv, fc1, fc2);
     RecordProperty(std::string("linear_qkv_us_") + pp::engine::to_string(prec), std::to_string(qkv));
     if (prec != GemmPrecision::kFp32) continue;
     AttentionMask none;
     const double attn = time_us(*be, [&] {
-      be->attention(y.data(), 3 * D, y.data() + D, 3 * D, y.data() + 2 * D, 3 * D, 4, 257, 257, H, hd,
-                    0.125f, none, x.data(), D);
+      be->attention(cv(y.data(), M, D, 3 * D), cv(y.data() + D, M, D, 3 * D), cv(y.data() + 2 * D, M, D, 3 * D),
+                    attn_params(4, H, 0.125f, none), mv(x.data(), M, D, D));
     });
     AttentionMask causal;
     causal.kind = Kind::kTokenCausal;
     const double attn_causal = time_us(*be, [&] {
-      be->attention(y.data(), 3 * D, y.data() + D, 3 * D, y.data() + 2 * D, 3 * D, 1, 600, 600, H, hd, 0.125f, causal,
-                    x.data(), D);
+      be->attention(cv(y.data(), 600, D, 3 * D), cv(y.data() + D, 600, D, 3 * D), cv(y.data() + 2 * D, 600, D, 3 * D),
+                    attn_params(1, H, 0.125f, causal), mv(x.data(), 600, D, D));
     });
     const double ln = time_us(*be, [&] {
-      be->add_scaled_layernorm(x.data(), M, D, D, y.data(), D, b.data(), w.data(), b.data(), 1e-6f, y.data() + M * D,
-                               D);
+      be->add_scaled_layernorm(mv(x.data(), M, D, D), cv(y.data(), M, D, D), b.data(), {w.data(), b.data(), 1e-6f},
+                               mv(y.data() + M * D, M, D, D));
     });
     std::printf("[ timing ] attention 4x257 tokens, 6x64: %.1f us; token-causal 600 tokens: %.1f us; "
                 "add_scaled_layernorm %lldx%lld: %.1f us\n",

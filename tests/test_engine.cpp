@@ -14,6 +14,7 @@
 #include "pp/engine/interpolate.hpp"
 #include "pp/engine/safetensors.hpp"
 #include "pp/models/vit.hpp"
+#include "device_emulation.hpp"
 #include "support_core.hpp"
 
 namespace {
@@ -256,7 +257,10 @@ TEST(Backend, BlockCausalMaskLetsTokensSeeTheirFrameAndEarlierOnes) {
   pp::engine::AttentionMask mask;
   mask.kind = pp::engine::AttentionMask::Kind::kBlockCausal;
   mask.frame_tokens = 2;
-  backend->attention(q.data(), hd, k.data(), hd, v.data(), hd, 1, T, T, 1, hd, 1.0f, mask, out.data(), hd);
+  pp::engine::AttentionParams ap;
+  ap.mask = mask;
+  backend->attention(pp::engine::ConstMatrixView(q.data(), T, hd), pp::engine::ConstMatrixView(k.data(), T, hd),
+                     pp::engine::ConstMatrixView(v.data(), T, hd), ap, pp::engine::MatrixView(out.data(), T, hd));
   // Equal scores: the output is the mean of the visible values.
   EXPECT_FLOAT_EQ(out[0 * hd], 0.5f);  // frame 0 sees tokens 0,1
   EXPECT_FLOAT_EQ(out[1 * hd], 0.5f);
@@ -398,3 +402,94 @@ TEST(Dinov2Golden, NonSquareInputBothInterpolations) {
   }
 }
 }  // namespace
+
+// The seam's checked layer (Backend's public operators): the same
+// preconditions, with the same messages, on every backend; a backend's do_*
+// never sees operands that disagree.
+TEST(BackendSeam, EveryBackendRejectsOperandsThatDisagreeWithOneMessage) {
+  using pp::engine::ConstMatrixView;
+  using pp::engine::MatrixView;
+  std::vector<std::unique_ptr<pp::engine::Backend>> backends;
+  backends.push_back(pp::engine::make_cpu_backend(1));
+  backends.push_back(std::make_unique<pp::test::DeviceLikeBackend>(1));
+  for (auto& bp : backends) {
+    auto& be = *bp;
+    SCOPED_TRACE(be.name());
+    std::vector<float> a(64, 1.0f), w(64, 0.5f), y(64, 0.0f);
+    // x [2, 4] against a weight [3, 4]: fine; the same x with rows and
+    // columns swapped ([4, 2]) is refused, naming the operand and both widths.
+    be.linear(ConstMatrixView(a.data(), 2, 4), ConstMatrixView(w.data(), 3, 4), nullptr, MatrixView(y.data(), 2, 3));
+    EXPECT_FLOAT_EQ(y[0], 2.0f);
+    std::string e = error_of([&] {
+      be.linear(ConstMatrixView(a.data(), 4, 2), ConstMatrixView(w.data(), 3, 4), nullptr, MatrixView(y.data(), 4, 3));
+    });
+    EXPECT_NE(e.find("backend linear: x.cols (the weight's input width w.cols): expected 4, got 2"), std::string::npos)
+        << e;
+    e = error_of([&] {
+      be.linear(ConstMatrixView(a.data(), 2, 4), ConstMatrixView(w.data(), 3, 4), nullptr, MatrixView(y.data(), 2, 2));
+    });
+    EXPECT_NE(e.find("y.cols (the weight's output width w.rows): expected 3, got 2"), std::string::npos) << e;
+    // A stride shorter than the row.
+    e = error_of([&] {
+      be.linear(ConstMatrixView(a.data(), 2, 4, 3), ConstMatrixView(w.data(), 3, 4), nullptr,
+                MatrixView(y.data(), 2, 3));
+    });
+    EXPECT_NE(e.find("x: row stride 3 is less than its 4 columns"), std::string::npos) << e;
+    // A divisor of 0 (the CPU backend used to divide by it).
+    e = error_of([&] { be.add_rows(MatrixView(y.data(), 4, 4), ConstMatrixView(a.data(), 1, 4), {0, 1}); });
+    EXPECT_NE(e.find("backend add_rows: rows.div and rows.mod must be positive, got div 0, mod 1"), std::string::npos)
+        << e;
+    // A broadcast that would read past its operand: 4 rows of one per 2
+    // (div 2, mod 4) read rows 0 and 1 of y.
+    e = error_of([&] { be.add_rows(MatrixView(y.data(), 4, 4), ConstMatrixView(a.data(), 1, 4), {2, 4}); });
+    EXPECT_NE(e.find("reads 2"), std::string::npos) << e;
+    e = error_of([&] {
+      be.layernorm(ConstMatrixView(a.data(), 2, 4), {nullptr, w.data(), 1e-6f}, MatrixView(y.data(), 2, 4));
+    });
+    EXPECT_NE(e.find("backend layernorm: norm.gamma is null"), std::string::npos) << e;
+    e = error_of([&] { be.swiglu(ConstMatrixView(a.data(), 2, 6), MatrixView(y.data(), 2, 4)); });
+    EXPECT_NE(e.find("x.cols (2 x y.cols: the gate and the value side by side): expected 8, got 6"), std::string::npos)
+        << e;
+    pp::engine::AttentionParams ap;
+    ap.heads = 3;
+    e = error_of([&] {
+      be.attention(ConstMatrixView(a.data(), 2, 4), ConstMatrixView(a.data(), 2, 4), ConstMatrixView(a.data(), 2, 4), ap,
+                   MatrixView(y.data(), 2, 4));
+    });
+    EXPECT_NE(e.find("q.cols 4 is not a multiple of heads 3"), std::string::npos) << e;
+    ap.heads = 1;
+    ap.mask.kind = pp::engine::AttentionMask::Kind::kExplicit;
+    e = error_of([&] {
+      be.attention(ConstMatrixView(a.data(), 2, 4), ConstMatrixView(a.data(), 2, 4), ConstMatrixView(a.data(), 2, 4), ap,
+                   MatrixView(y.data(), 2, 4));
+    });
+    EXPECT_NE(e.find("explicit mask without mask.allowed"), std::string::npos) << e;
+    pp::engine::RopeParams rp;
+    rp.rot_dims = 3;
+    rp.cos = rp.sin = a.data();
+    e = error_of([&] { be.rope(MatrixView(y.data(), 2, 4), rp); });
+    EXPECT_NE(e.find("rot_dims must be even and in [0, head_dim 4], got 3"), std::string::npos) << e;
+    e = error_of([&] {
+      be.patch_embed({a.data(), 1, 1, 4, 4}, 2, ConstMatrixView(w.data(), 3, 5), nullptr, y.data(),
+                     MatrixView(y.data(), 4, 3));
+    });
+    EXPECT_NE(e.find("weight.cols (channels x patch x patch): expected 4, got 5"), std::string::npos) << e;
+    e = error_of([&] { be.copy(nullptr, a.data(), 4); });
+    EXPECT_NE(e.find("backend copy: dst is null"), std::string::npos) << e;
+    // An empty output is no work and no error, even with no data behind it.
+    EXPECT_NO_THROW(be.linear(ConstMatrixView(nullptr, 0, 4), ConstMatrixView(w.data(), 3, 4), nullptr,
+                              MatrixView(nullptr, 0, 3)));
+  }
+}
+
+TEST(BackendSeam, ByteBuffersHoldMasksOfAnySize) {
+  auto be = pp::engine::make_cpu_backend(1);
+  for (int64_t n : {int64_t{1}, int64_t{5}, int64_t{4097}}) {
+    pp::engine::ByteBuffer b = be->allocate_bytes(n);
+    ASSERT_NE(b.data(), nullptr);
+    EXPECT_EQ(b.size(), n);
+    std::vector<uint8_t> src(static_cast<size_t>(n), 7);
+    be->upload_bytes(b.data(), src.data(), src.size());
+    EXPECT_EQ(b.data()[n - 1], 7);
+  }
+}

@@ -64,8 +64,9 @@ struct TinyRegion {
     be.upload(rows.data(), rh, 6);
   }
   void ops() {
-    be.linear(x.data(), 2, 4, 4, w.data(), b.data(), 3, y.data(), 3, Activation::kNone);
-    be.add_rows(y.data(), 2, 3, 3, rows.data(), 3, 1, 1);
+    be.linear(pp::engine::ConstMatrixView(x.data(), 2, 4), pp::engine::ConstMatrixView(w.data(), 3, 4), b.data(),
+              pp::engine::MatrixView(y.data(), 2, 3), Activation::kNone);
+    be.add_rows(pp::engine::MatrixView(y.data(), 2, 3), pp::engine::ConstMatrixView(rows.data(), 1, 3), {1, 1});
   }
   // The expected y for input xh.
   static std::vector<float> expected(const float* xh) {

@@ -14,7 +14,7 @@ find_library(PP_OPENBLAS_LIB openblas PATHS /usr/lib/x86_64-linux-gnu/openblas-o
   /usr/lib/aarch64-linux-gnu/openblas-openmp NO_DEFAULT_PATH REQUIRED)
 
 add_library(pp_engine STATIC src/tensor.cpp src/safetensors.cpp src/json_config.cpp src/interpolate.cpp
-  src/cpu_backend.cpp src/backend_select.cpp src/image_resize.cpp src/graph_cache.cpp)
+  src/backend_ops.cpp src/cpu_backend.cpp src/backend_select.cpp src/image_resize.cpp src/graph_cache.cpp)
 add_library(pp::engine ALIAS pp_engine)
 # The host reference of the image kernels must not fuse multiply-adds (GCC
 # contracts by default in C++, also in ISO mode, when -march=native offers

@@ -102,8 +102,11 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void linear(const float* x, int64_t M, int64_t K, int64_t ldx, const float* W, const float* b, int64_t N, float* y,
-              int64_t ldy, Activation act) override {
+  void do_linear(ConstMatrixView xv, ConstMatrixView wv, const float* b, MatrixView yv, Activation act) override {
+    gemm_bias_act(xv.data, xv.rows, xv.cols, xv.ld, wv.data, b, wv.rows, yv.data, yv.ld, act);
+  }
+  void gemm_bias_act(const float* x, int64_t M, int64_t K, int64_t ldx, const float* W, const float* b, int64_t N,
+                     float* y, int64_t ldy, Activation act) {
     // y = x W^T with OpenBLAS sgemm (~140 GFLOPS per core here against
     // Eigen's ~85 on these shapes). We split the output columns (= weight
     // rows) across our OpenMP threads and each runs sgemm single-threaded
@@ -150,55 +153,54 @@ class CpuBackend final : public Backend {
     ArrMap(o, D) = (xr - mean) * inv * Eigen::Map<const Eigen::ArrayXf>(gamma, D) + Eigen::Map<const Eigen::ArrayXf>(beta, D);
   }
 
-  void layernorm(const float* x, int64_t M, int64_t D, int64_t ldx, const float* gamma, const float* beta, float eps,
-                 float* y, int64_t ldy) override {
-    parallel_for(M, [&](int64_t i) { layernorm_row(x + i * ldx, D, gamma, beta, eps, y + i * ldy); });
+  void do_layernorm(ConstMatrixView x, const Norm& n, MatrixView y) override {
+    parallel_for(x.rows, [&](int64_t i) { layernorm_row(x.row(i), x.cols, n.gamma, n.beta, n.eps, y.row(i)); });
   }
 
-  void add_scaled_layernorm(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy,
-                            const float* scale, const float* gamma, const float* beta, float eps, float* out,
-                            int64_t ldo) override {
-    parallel_for(M, [&](int64_t i) {
-      ArrMap xr(x + i * ldx, D);
-      Eigen::Map<const Eigen::ArrayXf> yr(y + i * ldy, D);
+  void do_add_scaled_layernorm(MatrixView x, ConstMatrixView y, const float* scale, const Norm& n,
+                               MatrixView out) override {
+    const int64_t D = x.cols;
+    parallel_for(x.rows, [&](int64_t i) {
+      ArrMap xr(x.row(i), D);
+      Eigen::Map<const Eigen::ArrayXf> yr(y.row(i), D);
       if (scale != nullptr) {
         xr += Eigen::Map<const Eigen::ArrayXf>(scale, D) * yr;
       } else {
         xr += yr;
       }
-      layernorm_row(x + i * ldx, D, gamma, beta, eps, out + i * ldo);
+      layernorm_row(x.row(i), D, n.gamma, n.beta, n.eps, out.row(i));
     });
   }
 
-  void add_rows(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy, int64_t div,
-                int64_t mod) override {
-    parallel_for(M, [&](int64_t i) {
-      ArrMap(x + i * ldx, D) += Eigen::Map<const Eigen::ArrayXf>(y + ((i / div) % mod) * ldy, D);
+  void do_add_rows(MatrixView x, ConstMatrixView y, RowBroadcast r) override {
+    parallel_for(x.rows, [&](int64_t i) {
+      ArrMap(x.row(i), x.cols) += Eigen::Map<const Eigen::ArrayXf>(y.row((i / r.div) % r.mod), x.cols);
     });
   }
 
-  void copy(float* dst, const float* src, int64_t n) override {
+  void do_copy(float* dst, const float* src, int64_t n) override {
     std::memcpy(dst, src, static_cast<size_t>(n) * sizeof(float));
   }
 
-  void activate(float* x, int64_t n, Activation act) override {
+  void do_activate(float* x, int64_t n, Activation act) override {
     const int64_t chunk = 4096;
     parallel_for((n + chunk - 1) / chunk, [&](int64_t c) {
       activate_span(x + c * chunk, std::min(chunk, n - c * chunk), act);
     });
   }
 
-  void swiglu(const float* x, int64_t M, int64_t H, int64_t ldx, float* y, int64_t ldy) override {
-    parallel_for(M, [&](int64_t i) {
-      const float* a = x + i * ldx;
+  void do_swiglu(ConstMatrixView x, MatrixView y) override {
+    const int64_t H = y.cols;
+    parallel_for(x.rows, [&](int64_t i) {
+      const float* a = x.row(i);
       const float* g = a + H;
-      float* o = y + i * ldy;
+      float* o = y.row(i);
       Eigen::Map<const Eigen::ArrayXf> av(a, H), gv(g, H);
       ArrMap(o, H) = av / (1.0f + (-av).exp()) * gv;
     });
   }
 
-  void sampler_step(float* x, const float* eps, int64_t n, const SamplerStep& k, const float* noise) override {
+  void do_sampler_step(float* x, const float* eps, int64_t n, const SamplerStep& k, const float* noise) override {
     // Small (horizon x action dim): one thread, in the order of the scalar reference.
     for (int64_t i = 0; i < n; ++i) {
       const float e = eps[i];
@@ -214,8 +216,13 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void rope(float* x, int64_t ldx, int64_t B, int64_t T, int64_t first, int64_t heads, int64_t hd, const float* cos,
-            const float* sin, int64_t R, RopePairing pairing) override {
+  void do_rope(MatrixView xv, const RopeParams& p) override {
+    float* x = xv.data;
+    const int64_t ldx = xv.ld, B = p.batch, T = xv.rows / p.batch, first = p.first, heads = p.heads;
+    const int64_t hd = xv.cols / p.heads, R = p.rot_dims;
+    const float* cos = p.cos;
+    const float* sin = p.sin;
+    const RopePairing pairing = p.pairing;
     const int64_t n = T - first;
     if (n <= 0 || R <= 0) return;
     parallel_for(B * n, [&](int64_t r) {
@@ -242,11 +249,11 @@ class CpuBackend final : public Backend {
     });
   }
 
-  void add_scaled(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy,
-                  const float* scale) override {
-    parallel_for(M, [&](int64_t i) {
-      float* xr = x + i * ldx;
-      const float* yr = y + i * ldy;
+  void do_add_scaled(MatrixView x, ConstMatrixView y, const float* scale) override {
+    const int64_t D = x.cols;
+    parallel_for(x.rows, [&](int64_t i) {
+      float* xr = x.row(i);
+      const float* yr = y.row(i);
       if (scale != nullptr) {
         for (int64_t j = 0; j < D; ++j) xr[j] += scale[j] * yr[j];
       } else {
@@ -255,9 +262,16 @@ class CpuBackend final : public Backend {
     });
   }
 
-  void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v, int64_t ldv, int64_t B,
-                 int64_t Tq, int64_t Tk, int64_t heads, int64_t hd, float scale, const AttentionMask& mask, float* out,
-                 int64_t ldo) override {
+  void do_attention(ConstMatrixView qv, ConstMatrixView kv, ConstMatrixView vv, const AttentionParams& p,
+                    MatrixView ov) override {
+    const float* q = qv.data;
+    const float* k = kv.data;
+    const float* v = vv.data;
+    float* out = ov.data;
+    const int64_t ldq = qv.ld, ldk = kv.ld, ldv = vv.ld, ldo = ov.ld, B = p.batch, heads = p.heads;
+    const int64_t Tq = qv.rows / B, Tk = kv.rows / B, hd = qv.cols / heads;
+    const float scale = p.scale;
+    const AttentionMask& mask = p.mask;
     if (omp_in_parallel()) throw Error("cpu attention: called inside an OpenMP parallel region (one caller at a time)");
     if (static_cast<size_t>(Tq * Tk) > scratch_per_thread_) {
       throw Error("cpu attention: " + std::to_string(Tq) + "x" + std::to_string(Tk) +
@@ -310,8 +324,10 @@ class CpuBackend final : public Backend {
     });
   }
 
-  void patch_embed(const float* pixels, int64_t B, int64_t C, int64_t H, int64_t W, int64_t p, const float* weight,
-                   const float* bias, int64_t D, float* scratch, float* out) override {
+  void do_patch_embed(const ImageBatch& im, int64_t p, ConstMatrixView weight, const float* bias, float* scratch,
+                      MatrixView out) override {
+    const float* pixels = im.pixels;
+    const int64_t B = im.batch, C = im.channels, H = im.height, W = im.width;
     const int64_t gh = H / p, gw = W / p, K = C * p * p;
     // im2col: one row of C*p*p per patch, in the weight's (c, ky, kx) order.
     parallel_for(B * gh, [&](int64_t bpy) {
@@ -328,7 +344,7 @@ class CpuBackend final : public Backend {
         }
       }
     });
-    linear(scratch, B * gh * gw, K, K, weight, bias, D, out, D, Activation::kNone);
+    gemm_bias_act(scratch, B * gh * gw, K, K, weight.data, bias, weight.rows, out.data, out.ld, Activation::kNone);
   }
 
  private:

@@ -784,8 +784,11 @@ class CudaBackendImpl final : public CudaBackend {
     PP_CHECK(cudaGraphLaunch(cg->exec(), stream_));
   }
 
-  void linear(const float* x, int64_t M, int64_t K, int64_t ldx, const float* W, const float* b, int64_t N, float* y,
-              int64_t ldy, Activation act) override {
+  void do_linear(ConstMatrixView xv, ConstMatrixView wv, const float* b, MatrixView yv, Activation act) override {
+    gemm_bias_act(xv.data, xv.rows, xv.cols, xv.ld, wv.data, b, wv.rows, yv.data, yv.ld, act);
+  }
+  void gemm_bias_act(const float* x, int64_t M, int64_t K, int64_t ldx, const float* W, const float* b, int64_t N,
+                     float* y, int64_t ldy, Activation act) {
     if (M <= 0 || N <= 0) return;
     DeviceScope ds(device_);
     if (K <= 0) {
@@ -807,19 +810,22 @@ class CudaBackendImpl final : public CudaBackend {
     PP_CHECK_LAUNCH("bias_act_kernel");
   }
 
-  void layernorm(const float* x, int64_t M, int64_t D, int64_t ldx, const float* gamma, const float* beta, float eps,
-                 float* y, int64_t ldy) override {
-    if (M <= 0 || D <= 0) return;
+  void do_layernorm(ConstMatrixView x, const Norm& n, MatrixView y) override {
     DeviceScope ds(device_);
-    layernorm_kernel<false, false><<<norm_blocks(M), kNormThreads, 0, stream_>>>(
-        const_cast<float*>(x), M, D, ldx, nullptr, 0, nullptr, gamma, beta, eps, y, ldy);
+    layernorm_kernel<false, false><<<norm_blocks(x.rows), kNormThreads, 0, stream_>>>(
+        const_cast<float*>(x.data), x.rows, x.cols, x.ld, nullptr, 0, nullptr, n.gamma, n.beta, n.eps, y.data, y.ld);
     PP_CHECK_LAUNCH("layernorm_kernel");
   }
 
-  void add_scaled_layernorm(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy,
-                            const float* scale, const float* gamma, const float* beta, float eps, float* out,
-                            int64_t ldo) override {
-    if (M <= 0 || D <= 0) return;
+  void do_add_scaled_layernorm(MatrixView xv, ConstMatrixView yv, const float* scale, const Norm& n,
+                               MatrixView ov) override {
+    float* x = xv.data;
+    const float* y = yv.data;
+    float* out = ov.data;
+    const int64_t M = xv.rows, D = xv.cols, ldx = xv.ld, ldy = yv.ld, ldo = ov.ld;
+    const float* gamma = n.gamma;
+    const float* beta = n.beta;
+    const float eps = n.eps;
     DeviceScope ds(device_);
     if (scale != nullptr) {
       layernorm_kernel<true, true><<<norm_blocks(M), kNormThreads, 0, stream_>>>(x, M, D, ldx, y, ldy, scale, gamma,
@@ -831,23 +837,19 @@ class CudaBackendImpl final : public CudaBackend {
     PP_CHECK_LAUNCH("layernorm_kernel (add_scaled_layernorm)");
   }
 
-  void add_rows(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy, int64_t div,
-                int64_t mod) override {
-    if (M <= 0 || D <= 0) return;
-    if (div <= 0 || mod <= 0) throw Error("cuda add_rows: div and mod must be positive");
+  void do_add_rows(MatrixView x, ConstMatrixView y, RowBroadcast r) override {
     DeviceScope ds(device_);
-    add_rows_kernel<<<row_grid(M, D), kRowThreads, 0, stream_>>>(x, M, D, ldx, y, ldy, div, mod);
+    add_rows_kernel<<<row_grid(x.rows, x.cols), kRowThreads, 0, stream_>>>(x.data, x.rows, x.cols, x.ld, y.data, y.ld,
+                                                                           r.div, r.mod);
     PP_CHECK_LAUNCH("add_rows_kernel");
   }
 
-  void copy(float* dst, const float* src, int64_t n) override {
-    if (n <= 0) return;
+  void do_copy(float* dst, const float* src, int64_t n) override {
     DeviceScope ds(device_);
     PP_CHECK(cudaMemcpyAsync(dst, src, static_cast<size_t>(n) * sizeof(float), cudaMemcpyDeviceToDevice, stream_));
   }
 
-  void activate(float* x, int64_t n, Activation act) override {
-    if (n <= 0 || act == Activation::kNone) return;
+  void do_activate(float* x, int64_t n, Activation act) override {
     DeviceScope ds(device_);
     const int64_t blocks = std::min<int64_t>((n + kRowThreads - 1) / kRowThreads, 65535);
     with_activation(act, [&](auto a) {
@@ -857,24 +859,23 @@ class CudaBackendImpl final : public CudaBackend {
     PP_CHECK_LAUNCH("activate_kernel");
   }
 
-  void sampler_step(float* x, const float* eps, int64_t n, const SamplerStep& k, const float* noise) override {
-    if (n <= 0) return;
+  void do_sampler_step(float* x, const float* eps, int64_t n, const SamplerStep& k, const float* noise) override {
     DeviceScope ds(device_);
     const int64_t blocks = std::min<int64_t>((n + kRowThreads - 1) / kRowThreads, 65535);
     sampler_step_kernel<<<static_cast<unsigned>(blocks), kRowThreads, 0, stream_>>>(x, eps, n, k, noise);
     PP_CHECK_LAUNCH("sampler_step_kernel");
   }
 
-  void swiglu(const float* x, int64_t M, int64_t H, int64_t ldx, float* y, int64_t ldy) override {
-    if (M <= 0 || H <= 0) return;
+  void do_swiglu(ConstMatrixView x, MatrixView y) override {
     DeviceScope ds(device_);
-    swiglu_kernel<<<row_grid(M, H), kRowThreads, 0, stream_>>>(x, M, H, ldx, y, ldy);
+    swiglu_kernel<<<row_grid(y.rows, y.cols), kRowThreads, 0, stream_>>>(x.data, y.rows, y.cols, x.ld, y.data, y.ld);
     PP_CHECK_LAUNCH("swiglu_kernel");
   }
 
-  void add_scaled(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy,
-                  const float* scale) override {
-    if (M <= 0 || D <= 0) return;
+  void do_add_scaled(MatrixView xv, ConstMatrixView yv, const float* scale) override {
+    float* x = xv.data;
+    const float* y = yv.data;
+    const int64_t M = xv.rows, D = xv.cols, ldx = xv.ld, ldy = yv.ld;
     DeviceScope ds(device_);
     if (scale != nullptr) {
       add_scaled_kernel<true><<<row_grid(M, D), kRowThreads, 0, stream_>>>(x, M, D, ldx, y, ldy, scale);
@@ -884,8 +885,13 @@ class CudaBackendImpl final : public CudaBackend {
     PP_CHECK_LAUNCH("add_scaled_kernel");
   }
 
-  void rope(float* x, int64_t ldx, int64_t B, int64_t T, int64_t first, int64_t heads, int64_t hd, const float* cos,
-            const float* sin, int64_t R, RopePairing pairing) override {
+  void do_rope(MatrixView xv, const RopeParams& p) override {
+    float* x = xv.data;
+    const int64_t ldx = xv.ld, B = p.batch, T = xv.rows / p.batch, first = p.first, heads = p.heads;
+    const int64_t hd = xv.cols / p.heads, R = p.rot_dims;
+    const float* cos = p.cos;
+    const float* sin = p.sin;
+    const RopePairing pairing = p.pairing;
     const int64_t n = T - first;
     if (n <= 0 || R <= 0 || B <= 0 || heads <= 0) return;
     const int64_t pairs = heads * (R / 2);
@@ -901,18 +907,19 @@ class CudaBackendImpl final : public CudaBackend {
     PP_CHECK_LAUNCH("rope_kernel");
   }
 
-  void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v, int64_t ldv, int64_t B,
-                 int64_t Tq, int64_t Tk, int64_t heads, int64_t hd, float scale, const AttentionMask& mask, float* out,
-                 int64_t ldo) override {
-    if (B <= 0 || Tq <= 0 || heads <= 0) return;
-    if (Tk <= 0 || hd <= 0) throw Error("cuda attention: no keys or an empty head (Tk, head_dim must be positive)");
+  void do_attention(ConstMatrixView qv, ConstMatrixView kv, ConstMatrixView vv, const AttentionParams& p,
+                    MatrixView ov) override {
+    const float* q = qv.data;
+    const float* k = kv.data;
+    const float* v = vv.data;
+    float* out = ov.data;
+    const int64_t ldq = qv.ld, ldk = kv.ld, ldv = vv.ld, ldo = ov.ld, B = p.batch, heads = p.heads;
+    const int64_t Tq = qv.rows / B, Tk = kv.rows / B, hd = qv.cols / heads;
+    const float scale = p.scale;
+    const AttentionMask& mask = p.mask;
+    // Shapes, masks and empty outputs were checked by Backend::attention;
+    // what is left are this backend's own limits.
     if (B > kMaxGridY || heads > kMaxGridY) throw Error("cuda attention: batch or heads exceed the grid limit 65535");
-    if (mask.kind == AttentionMask::Kind::kBlockCausal && mask.frame_tokens <= 0) {
-      throw Error("cuda attention: block-causal mask with frame_tokens <= 0");
-    }
-    if (mask.kind == AttentionMask::Kind::kExplicit && mask.allowed == nullptr) {
-      throw Error("cuda attention: explicit mask without `allowed` (a device array [Tq, Tk])");
-    }
     DeviceScope ds(device_);
     const MaskArgs ma{static_cast<int>(mask.kind), mask.frame_tokens, mask.query_offset, mask.allowed};
     const int ihd = static_cast<int>(hd);
@@ -937,9 +944,10 @@ class CudaBackendImpl final : public CudaBackend {
     }
   }
 
-  void patch_embed(const float* pixels, int64_t B, int64_t C, int64_t H, int64_t W, int64_t p, const float* weight,
-                   const float* bias, int64_t D, float* scratch, float* out) override {
-    if (p <= 0) throw Error("cuda patch_embed: patch size must be positive");
+  void do_patch_embed(const ImageBatch& im, int64_t p, ConstMatrixView weight, const float* bias, float* scratch,
+                      MatrixView out) override {
+    const float* pixels = im.pixels;
+    const int64_t B = im.batch, C = im.channels, H = im.height, W = im.width;
     const int64_t gh = H / p, gw = W / p, K = C * p * p;
     const int64_t total = B * gh * gw * K;
     if (total <= 0) return;
@@ -947,7 +955,7 @@ class CudaBackendImpl final : public CudaBackend {
     const int64_t blocks = std::min<int64_t>((total + kRowThreads - 1) / kRowThreads, 65535);
     im2col_kernel<<<static_cast<unsigned>(blocks), kRowThreads, 0, stream_>>>(pixels, B, C, H, W, p, scratch);
     PP_CHECK_LAUNCH("im2col_kernel");
-    linear(scratch, B * gh * gw, K, K, weight, bias, D, out, D, Activation::kNone);
+    gemm_bias_act(scratch, B * gh * gw, K, K, weight.data, bias, weight.rows, out.data, out.ld, Activation::kNone);
   }
 
  private:

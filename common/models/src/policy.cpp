@@ -42,6 +42,8 @@ namespace pp::models {
 using engine::Activation;
 using engine::AttentionMask;
 using engine::Backend;
+using engine::ConstMatrixView;
+using engine::MatrixView;
 using engine::Tensor;
 
 namespace {
@@ -54,11 +56,13 @@ struct Lin {
   const float* dw = nullptr;
   const float* db = nullptr;
   const float* bias() const noexcept { return db; }
+  ConstMatrixView weight() const noexcept { return ConstMatrixView(dw, out, in); }
 };
-struct Norm {
+struct LayerNormW {
   Tensor g, b;
   const float* dg = nullptr;
   const float* db = nullptr;
+  engine::Norm with_eps(float eps) const noexcept { return engine::Norm{dg, db, eps}; }
 };
 
 // `t` in backend memory: t itself on a host-memory backend, else an uploaded
@@ -95,8 +99,8 @@ class Weights {
     l.db = place(be_, store_, l.b);
     return l;
   }
-  Norm norm(const std::string& name) {
-    Norm n{take(name + ".weight"), take(name + ".bias")};
+  LayerNormW norm(const std::string& name) {
+    LayerNormW n{take(name + ".weight"), take(name + ".bias")};
     n.dg = place(be_, store_, n.g);
     n.db = place(be_, store_, n.b);
     return n;
@@ -185,11 +189,11 @@ struct Policy::Impl {
   Tensor in_goal, in_feat, in_prop, in_b, pos;
   const float *d_in_goal = nullptr, *d_in_feat = nullptr, *d_in_prop = nullptr, *d_in_b = nullptr, *d_pos = nullptr;
   struct Block {
-    Norm ln1, ln2;
+    LayerNormW ln1, ln2;
     Lin qkv, proj, fc, cproj;
   };
   std::vector<Block> blocks;
-  Norm ln_f;
+  LayerNormW ln_f;
   Lin lm_head;
 
   // VQ-BeT
@@ -201,13 +205,14 @@ struct Policy::Impl {
   Tensor pos_emb, time_pos, time_emb;
   const float *d_pos_emb = nullptr, *d_time_emb = nullptr;
   struct DLayer {
-    Norm n1, n2, n3;
+    LayerNormW n1, n2, n3;
     Lin qkv, out, cq, ckv, cout, ff1, ff2;
   };
   std::vector<DLayer> dlayers;
-  Norm dln_f;
+  LayerNormW dln_f;
   Work time_kv;  // [layers, train_steps, 2 Dd]
   std::vector<uint8_t> cross_allowed;
+  engine::ByteBuffer cross_allowed_dev;  // its copy in backend memory (device backends)
   const uint8_t* d_cross_allowed = nullptr;
   std::vector<float> ac;
 
@@ -451,9 +456,9 @@ struct Policy::Impl {
       if (be.host_memory()) {
         d_cross_allowed = cross_allowed.data();
       } else {
-        memory.push_back(be.allocate((static_cast<int64_t>(cross_allowed.size()) + 3) / 4));
-        be.upload_bytes(memory.back().data(), cross_allowed.data(), cross_allowed.size());
-        d_cross_allowed = reinterpret_cast<const uint8_t*>(memory.back().data());
+        cross_allowed_dev = be.allocate_bytes(static_cast<int64_t>(cross_allowed.size()));
+        be.upload_bytes(cross_allowed_dev.data(), cross_allowed.data(), cross_allowed.size());
+        d_cross_allowed = cross_allowed_dev.data();
       }
     }
     // The time token's memory row, then its cross-attention keys and values,
@@ -472,33 +477,38 @@ struct Policy::Impl {
     d_time_emb = place(be, memory, te);
     const float* tm = d_time_emb;
     if (d.cond_mlp) {
-      be.linear(tm, S, Dd, Dd, cond0.dw, cond0.bias(), 4 * Dd, cbuf.p, 4 * Dd, Activation::kMish);
-      be.linear(cbuf.p, S, 4 * Dd, 4 * Dd, cond1.dw, cond1.bias(), Dd, mem2.p, Dd);
+      be.linear(ConstMatrixView(tm, S, Dd), cond0.weight(), cond0.bias(), MatrixView(cbuf.p, S, 4 * Dd),
+                Activation::kMish);
+      be.linear(ConstMatrixView(cbuf.p, S, 4 * Dd), cond1.weight(), cond1.bias(), MatrixView(mem2.p, S, Dd));
       tm = mem2.p;
     }
     time_kv = work(d.layers * S * 2 * Dd);
     for (int64_t l = 0; l < d.layers; ++l) {
       const Lin& k = dlayers[static_cast<size_t>(l)].ckv;
-      be.linear(tm, S, Dd, Dd, k.dw, k.bias(), 2 * Dd, time_kv.p + l * S * 2 * Dd, 2 * Dd);
+      be.linear(ConstMatrixView(tm, S, Dd), k.weight(), k.bias(), MatrixView(time_kv.p + l * S * 2 * Dd, S, 2 * Dd));
     }
   }
 
   // ---- helpers counting executed work ----
-  void linear(const float* xin, int64_t M, int64_t K, int64_t ldx, const float* W, const float* b, int64_t Nout,
-              float* yout, int64_t ldy, Activation act = Activation::kNone) {
-    be.linear(xin, M, K, ldx, W, b, Nout, yout, ldy, act);
-    flops += 2.0 * static_cast<double>(M) * static_cast<double>(K) * static_cast<double>(Nout);
+  void linear(ConstMatrixView xin, ConstMatrixView w, const float* b, MatrixView yout,
+              Activation act = Activation::kNone) {
+    be.linear(xin, w, b, yout, act);
+    flops += 2.0 * static_cast<double>(xin.rows) * static_cast<double>(xin.cols) * static_cast<double>(w.rows);
   }
+  // Layer `l` on M dense rows.
   void lin(const Lin& l, const float* xin, int64_t M, float* yout, Activation act = Activation::kNone) {
-    linear(xin, M, l.in, l.in, l.dw, l.bias(), l.out, yout, l.out, act);
+    linear(ConstMatrixView(xin, M, l.in), l.weight(), l.bias(), MatrixView(yout, M, l.out), act);
   }
-  void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v, int64_t ldv, int64_t Tq,
-                 int64_t Tk, int64_t heads, int64_t dim, const AttentionMask& mask, float* o, int64_t ldo) {
-    const int64_t hd = dim / heads;
-    be.attention(q, ldq, k, ldk, v, ldv, 1, Tq, Tk, heads, hd, 1.0f / std::sqrt(static_cast<float>(hd)), mask, o, ldo);
+  void attention(ConstMatrixView q, ConstMatrixView k, ConstMatrixView v, int64_t heads, const AttentionMask& mask,
+                 MatrixView o) {
+    engine::AttentionParams ap;
+    ap.heads = heads;
+    ap.scale = 1.0f / std::sqrt(static_cast<float>(q.cols / heads));
+    ap.mask = mask;
+    be.attention(q, k, v, ap, o);
     double keys = 0;
-    for (int64_t i = 0; i < Tq; ++i) keys += static_cast<double>(mask.key_end(i, Tk));
-    flops += 4.0 * keys * static_cast<double>(dim);
+    for (int64_t i = 0; i < q.rows; ++i) keys += static_cast<double>(mask.key_end(i, k.rows));
+    flops += 4.0 * keys * static_cast<double>(q.cols);
   }
 
   // Runs the first `count` layers of an MLP (ReLU between layers) on one
@@ -636,8 +646,8 @@ struct Policy::Impl {
     const auto& o = cfg.obs;
     const auto [oh, ow] = o.trunk_grid();
     const int64_t rows = frames * o.views * oh * ow, K = Din * o.compress.kernel * o.compress.kernel;
-    linear(cols.p + col_row0 * K, rows, K, K, d_conv_w, d_conv_b, D, dst.p, D,
-           o.compress.gelu ? Activation::kGeluExact : Activation::kNone);
+    linear(ConstMatrixView(cols.p + col_row0 * K, rows, K), ConstMatrixView(d_conv_w, D, K), d_conv_b,
+           MatrixView(dst.p, rows, D), o.compress.gelu ? Activation::kGeluExact : Activation::kNone);
   }
 
   // Trunk over the window; returns the output rows (all N, or only the last
@@ -694,19 +704,22 @@ struct Policy::Impl {
       compress_conv(T, feats, 0);
       if (o.goal == GoalKind::kImage) compress_conv(1, goal_in, T * P);
     }
-    linear(feats.p, N, D, D, d_in_feat, d_in_b, E, x.p, E);
+    const MatrixView xm(x.p, N, E), hm(h.p, N, E), ym(y.p, N, E), qkvm(qkv.p, N, 3 * E), attm(att.p, N, E);
+    linear(ConstMatrixView(feats.p, N, D), ConstMatrixView(d_in_feat, E, D), d_in_b, xm);
     if (o.goal == GoalKind::kImage) {
-      linear(goal, P, D, D, d_in_goal, nullptr, E, goal_rows.p, E);
-      be.add_rows(x.p, N, E, E, goal_rows.p, E, 1, P);
+      linear(ConstMatrixView(goal, P, D), ConstMatrixView(d_in_goal, E, D), nullptr, MatrixView(goal_rows.p, P, E));
+      be.add_rows(xm, ConstMatrixView(goal_rows.p, P, E), {1, P});
     } else if (o.goal == GoalKind::kVector) {
-      linear(goal, 1, o.goal_dim, o.goal_dim, d_in_goal, nullptr, E, goal_rows.p, E);
-      be.add_rows(x.p, N, E, E, goal_rows.p, E, 1, 1);
+      linear(ConstMatrixView(goal, 1, o.goal_dim), ConstMatrixView(d_in_goal, E, o.goal_dim), nullptr,
+             MatrixView(goal_rows.p, 1, E));
+      be.add_rows(xm, ConstMatrixView(goal_rows.p, 1, E), {1, 1});
     }
     if (o.proprio_dim > 0) {
-      linear(prop.p, T, o.proprio_dim, o.proprio_dim, d_in_prop, nullptr, E, prop_rows.p, E);
-      be.add_rows(x.p, N, E, E, prop_rows.p, E, P, T);
+      linear(ConstMatrixView(prop.p, T, o.proprio_dim), ConstMatrixView(d_in_prop, E, o.proprio_dim), nullptr,
+             MatrixView(prop_rows.p, T, E));
+      be.add_rows(xm, ConstMatrixView(prop_rows.p, T, E), {P, T});  // one row per frame
     }
-    be.add_rows(x.p, N, E, E, d_pos, E, 1, N);
+    be.add_rows(xm, ConstMatrixView(d_pos, N, E), {1, N});
 
     AttentionMask mask;
     mask.frame_tokens = P;
@@ -716,49 +729,45 @@ struct Policy::Impl {
     const float eps_ln = static_cast<float>(cfg.trunk.eps);
     const int64_t L = static_cast<int64_t>(blocks.size());
     const auto act = cfg.trunk.activation;
-    if (L > 0) be.layernorm(x.p, N, E, E, blocks[0].ln1.dg, blocks[0].ln1.db, eps_ln, h.p, E);
+    if (L > 0) be.layernorm(xm, blocks[0].ln1.with_eps(eps_ln), hm);
     for (int64_t l = 0; l < L; ++l) {
       const Block& b = blocks[static_cast<size_t>(l)];
       const bool prune = last_only && l == L - 1;
       if (!prune) {
         lin(b.qkv, h.p, N, qkv.p);
-        attention(qkv.p, 3 * E, qkv.p + E, 3 * E, qkv.p + 2 * E, 3 * E, N, N, cfg.trunk.heads, E, mask,
-                  att.p, E);
+        attention(qkvm.cols_from(0, E), qkvm.cols_from(E, E), qkvm.cols_from(2 * E, E), cfg.trunk.heads, mask, attm);
         lin(b.proj, att.p, N, y.p);
-        be.add_scaled_layernorm(x.p, N, E, E, y.p, E, nullptr, b.ln2.dg, b.ln2.db, eps_ln,
-                                h.p, E);
+        be.add_scaled_layernorm(xm, ym, nullptr, b.ln2.with_eps(eps_ln), hm);
         lin(b.fc, h.p, N, mlp.p, act);
         lin(b.cproj, mlp.p, N, y.p);
         if (l + 1 < L) {
           const Block& nb = blocks[static_cast<size_t>(l + 1)];
-          be.add_scaled_layernorm(x.p, N, E, E, y.p, E, nullptr, nb.ln1.dg, nb.ln1.db, eps_ln,
-                                  h.p, E);
+          be.add_scaled_layernorm(xm, ym, nullptr, nb.ln1.with_eps(eps_ln), hm);
         } else {
-          be.add_scaled(x.p, N, E, E, y.p, E, nullptr);
+          be.add_scaled(xm, ym, nullptr);
         }
       } else {
         // Keys and values of every token; the query and everything after it
         // for the last token only.
-        linear(h.p, N, E, E, b.qkv.dw + E * E, b.qkv.db + E, 2 * E, qkv.p + E, 3 * E);
-        float* q_last = qkv.p + (N - 1) * 3 * E;
-        linear(h.p + (N - 1) * E, 1, E, E, b.qkv.dw, b.qkv.db, E, q_last, 3 * E);
+        // (rows E..3E of the fused weight: keys and values; rows 0..E: queries)
+        linear(hm, b.qkv.weight().rows_from(E, 2 * E), b.qkv.db + E, qkvm.cols_from(E, 2 * E));
+        const MatrixView q_last = qkvm.rows_from(N - 1, 1).cols_from(0, E);
+        linear(hm.rows_from(N - 1, 1), b.qkv.weight().rows_from(0, E), b.qkv.db, q_last);
         AttentionMask m1 = mask;
         m1.query_offset = N - 1;
-        attention(q_last, 3 * E, qkv.p + E, 3 * E, qkv.p + 2 * E, 3 * E, 1, N, cfg.trunk.heads, E, m1,
-                  att.p, E);
-        float* x_last = x.p + (N - 1) * E;
+        attention(q_last, qkvm.cols_from(E, E), qkvm.cols_from(2 * E, E), cfg.trunk.heads, m1, attm.rows_from(0, 1));
+        const MatrixView x_last = xm.rows_from(N - 1, 1);
         lin(b.proj, att.p, 1, y.p);
-        be.add_scaled_layernorm(x_last, 1, E, E, y.p, E, nullptr, b.ln2.dg, b.ln2.db, eps_ln,
-                                h.p, E);
+        be.add_scaled_layernorm(x_last, ym.rows_from(0, 1), nullptr, b.ln2.with_eps(eps_ln), hm.rows_from(0, 1));
         lin(b.fc, h.p, 1, mlp.p, act);
         lin(b.cproj, mlp.p, 1, y.p);
-        be.add_scaled(x_last, 1, E, E, y.p, E, nullptr);
+        be.add_scaled(x_last, ym.rows_from(0, 1), nullptr);
       }
     }
     const int64_t rows = last_only ? 1 : N;
     const float* src = last_only ? x.p + (N - 1) * E : x.p;
     if (cfg.trunk.final_norm) {
-      be.layernorm(src, rows, E, E, ln_f.dg, ln_f.db, eps_ln, h.p, E);
+      be.layernorm(ConstMatrixView(src, rows, E), ln_f.with_eps(eps_ln), hm.rows_from(0, rows));
       src = h.p;
     }
     if (cfg.trunk.output_dim > 0) lin(lm_head, src, rows, out.p);
@@ -823,7 +832,8 @@ struct Policy::Impl {
     for (int64_t g = 0; g < G; ++g) {
       const int64_t c = codes[static_cast<size_t>(g)];
       const int64_t row0 = (g * C + c) * WA;
-      linear(hid, 1, last.in, last.in, last.dw + row0 * last.in, last.db + row0, WA, offs.p + g * WA, WA);
+      linear(ConstMatrixView(hid, 1, last.in), last.weight().rows_from(row0, WA), last.db + row0,
+             MatrixView(offs.p + g * WA, 1, WA));
       const float* code = codebooks.data() + (g * C + c) * v.latent;
       for (int64_t i = 0; i < v.latent; ++i) latent.h()[i] += code[i];
     }
@@ -853,8 +863,10 @@ struct Policy::Impl {
     const auto& d = cfg.diffusion;
     const int64_t Dd = d.d_model, H = d.horizon, A = cfg.action.dim, M = 1 + N;
     const float e = static_cast<float>(d.eps);
+    const MatrixView dxm(dx.p, H, Dd), dhm(dh.p, H, Dd), dym(dy.p, H, Dd), dam(da.p, H, Dd);
+    const MatrixView dqkvm(dqkv.p, H, 3 * Dd);
     lin(input_emb, sample.p, H, dx.p);
-    be.add_rows(dx.p, H, Dd, Dd, d_pos_emb, Dd, 1, H);
+    be.add_rows(dxm, ConstMatrixView(d_pos_emb, H, Dd), {1, H});
     AttentionMask self_mask, cross_mask;
     if (d.causal_attn) {
       self_mask.kind = AttentionMask::Kind::kTokenCausal;
@@ -862,33 +874,31 @@ struct Policy::Impl {
       cross_mask.allowed = d_cross_allowed;
     }
     const int64_t L = static_cast<int64_t>(dlayers.size());
-    be.layernorm(dx.p, H, Dd, Dd, dlayers[0].n1.dg, dlayers[0].n1.db, e, dh.p, Dd);
+    be.layernorm(dxm, dlayers[0].n1.with_eps(e), dhm);
     for (int64_t l = 0; l < L; ++l) {
       const DLayer& ly = dlayers[static_cast<size_t>(l)];
       float* kvl = kv.p + l * M * 2 * Dd;
       be.copy(kvl, time_kv.p + (l * d.train_steps + t) * 2 * Dd, 2 * Dd);
       lin(ly.qkv, dh.p, H, dqkv.p);
-      attention(dqkv.p, 3 * Dd, dqkv.p + Dd, 3 * Dd, dqkv.p + 2 * Dd, 3 * Dd, H, H, d.heads, Dd,
-                self_mask, da.p, Dd);
+      attention(dqkvm.cols_from(0, Dd), dqkvm.cols_from(Dd, Dd), dqkvm.cols_from(2 * Dd, Dd), d.heads, self_mask,
+                dam);
       lin(ly.out, da.p, H, dy.p);
-      be.add_scaled_layernorm(dx.p, H, Dd, Dd, dy.p, Dd, nullptr, ly.n2.dg, ly.n2.db, e,
-                              dh.p, Dd);
+      be.add_scaled_layernorm(dxm, dym, nullptr, ly.n2.with_eps(e), dhm);
       lin(ly.cq, dh.p, H, dq.p);
-      attention(dq.p, Dd, kvl, 2 * Dd, kvl + Dd, 2 * Dd, H, M, d.heads, Dd, cross_mask, da.p, Dd);
+      const MatrixView kvm(kvl, M, 2 * Dd);  // [time token, obs tokens] x [keys, values]
+      attention(ConstMatrixView(dq.p, H, Dd), kvm.cols_from(0, Dd), kvm.cols_from(Dd, Dd), d.heads, cross_mask, dam);
       lin(ly.cout, da.p, H, dy.p);
-      be.add_scaled_layernorm(dx.p, H, Dd, Dd, dy.p, Dd, nullptr, ly.n3.dg, ly.n3.db, e,
-                              dh.p, Dd);
+      be.add_scaled_layernorm(dxm, dym, nullptr, ly.n3.with_eps(e), dhm);
       lin(ly.ff1, dh.p, H, dm.p, Activation::kGeluExact);
       lin(ly.ff2, dm.p, H, dy.p);
       if (l + 1 < L) {
         const DLayer& nx = dlayers[static_cast<size_t>(l + 1)];
-        be.add_scaled_layernorm(dx.p, H, Dd, Dd, dy.p, Dd, nullptr, nx.n1.dg, nx.n1.db, e,
-                                dh.p, Dd);
+        be.add_scaled_layernorm(dxm, dym, nullptr, nx.n1.with_eps(e), dhm);
       } else {
-        be.add_scaled(dx.p, H, Dd, Dd, dy.p, Dd, nullptr);
+        be.add_scaled(dxm, dym, nullptr);
       }
     }
-    be.layernorm(dx.p, H, Dd, Dd, dln_f.dg, dln_f.db, e, dh.p, Dd);
+    be.layernorm(dxm, dln_f.with_eps(e), dhm);
     lin(dhead, dh.p, H, eps.p);
     (void)A;
   }
@@ -910,7 +920,7 @@ struct Policy::Impl {
     }
     for (int64_t l = 0; l < d.layers; ++l) {
       const Lin& k = dlayers[static_cast<size_t>(l)].ckv;
-      linear(m, N, Dd, Dd, k.dw, k.bias(), 2 * Dd, kv.p + (l * M + 1) * 2 * Dd, 2 * Dd);
+      linear(ConstMatrixView(m, N, Dd), k.weight(), k.bias(), MatrixView(kv.p + (l * M + 1) * 2 * Dd, N, 2 * Dd));
     }
   }
 

@@ -640,51 +640,63 @@ void VisionEncoder::enqueue_layers(const float* px, int64_t B, int64_t h, int64_
 
   // Embeddings: [CLS (+ its position), registers, patches (+ positions)],
   // assembled with the seam's operators (backend memory).
-  backend_.patch_embed(px, B, c.channels, h, w, p, d_patch_w_, d_patch_b_, D, im2col_, attn_);
+  using engine::ConstMatrixView;
+  using engine::MatrixView;
+  backend_.patch_embed(engine::ImageBatch{px, B, c.channels, h, w}, p, ConstMatrixView(d_patch_w_, D, c.channels * p * p),
+                       d_patch_b_, im2col_, MatrixView(attn_, B * N, D));
   float* x = x_;
   for (int64_t b = 0; b < B; ++b) {
     float* row = x + b * T * D;
     if (P > 0) backend_.copy(row, d_prefix_, P * D);
     backend_.copy(row + P * D, attn_ + b * N * D, N * D);
-    if (pos != nullptr) backend_.add_rows(row + P * D, N, D, D, pos, D, 1, N);
+    if (pos != nullptr) backend_.add_rows(MatrixView(row + P * D, N, D), ConstMatrixView(pos, N, D), {1, N});
   }
 
   const int64_t hd = D / c.heads;
-  const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
   const int64_t H = c.mlp_hidden;
   const float eps = static_cast<float>(c.eps);
+  const MatrixView xm(x, M, D), hm(h_, M, D), qkv(qkv_, M, 3 * D), attn(attn_, M, D);
+  engine::AttentionParams ap;
+  ap.batch = B;
+  ap.heads = c.heads;
+  ap.scale = 1.0f / std::sqrt(static_cast<float>(hd));
   // Each block: x += ls1 * Attn(LN1 x); x += ls2 * MLP(LN2 x). The residual
   // add and the following norm (LN2, the next block's LN1, the final norm)
   // are one fused pass.
-  backend_.layernorm(x, M, D, D, layers_[0].d.n1_g, layers_[0].d.n1_b, eps, h_, D);
+  backend_.layernorm(xm, engine::Norm{layers_[0].d.n1_g, layers_[0].d.n1_b, eps}, hm);
   for (size_t li = 0; li < layers_.size(); ++li) {
     const auto& L = layers_[li].d;
-    backend_.linear(h_, M, D, D, L.qkv_w, L.qkv_b, 3 * D, qkv_, 3 * D);
-    float* q = qkv_;
+    backend_.linear(hm, ConstMatrixView(L.qkv_w, 3 * D, D), L.qkv_b, qkv);
     if (rope != nullptr) {
       // Queries and keys of the patch tokens (DINOv3) or of all tokens (V-JEPA 2).
-      const auto pairing = c.family == VitFamily::kDinov3 ? engine::RopePairing::kHalf
-                                                          : engine::RopePairing::kInterleaved;
-      for (float* part : {q, q + D}) {
-        backend_.rope(part, 3 * D, B, T, P, c.heads, hd, rope->dcos, rope->dsin, rope->dims, pairing);
-      }
+      engine::RopeParams rp;
+      rp.batch = B;
+      rp.first = P;
+      rp.heads = c.heads;
+      rp.cos = rope->dcos;
+      rp.sin = rope->dsin;
+      rp.rot_dims = rope->dims;
+      rp.pairing = c.family == VitFamily::kDinov3 ? engine::RopePairing::kHalf : engine::RopePairing::kInterleaved;
+      backend_.rope(qkv.cols_from(0, D), rp);
+      backend_.rope(qkv.cols_from(D, D), rp);
     }
-    backend_.attention(q, 3 * D, q + D, 3 * D, q + 2 * D, 3 * D, B, T, T, c.heads, hd, scale, engine::AttentionMask{},
-                       attn_, D);
-    backend_.linear(attn_, M, D, D, L.o_w, L.o_b, D, h_, D);
-    backend_.add_scaled_layernorm(x, M, D, D, h_, D, L.ls1, L.n2_g, L.n2_b, eps, h_, D);
+    backend_.attention(qkv.cols_from(0, D), qkv.cols_from(D, D), qkv.cols_from(2 * D, D), ap, attn);
+    backend_.linear(attn, ConstMatrixView(L.o_w, D, D), L.o_b, hm);
+    backend_.add_scaled_layernorm(xm, hm, L.ls1, engine::Norm{L.n2_g, L.n2_b, eps}, hm);
     if (c.gated) {
-      backend_.linear(h_, M, D, D, L.fc1_w, L.fc1_b, 2 * H, mlp_, 2 * H);
-      backend_.swiglu(mlp_, M, H, 2 * H, gate_, H);
-      backend_.linear(gate_, M, H, H, L.fc2_w, L.fc2_b, D, h_, D);
+      const MatrixView fused(mlp_, M, 2 * H), gate(gate_, M, H);
+      backend_.linear(hm, ConstMatrixView(L.fc1_w, 2 * H, D), L.fc1_b, fused);
+      backend_.swiglu(fused, gate);
+      backend_.linear(gate, ConstMatrixView(L.fc2_w, D, H), L.fc2_b, hm);
     } else {
-      backend_.linear(h_, M, D, D, L.fc1_w, L.fc1_b, H, mlp_, H, c.mlp_act);
-      backend_.linear(mlp_, M, H, H, L.fc2_w, L.fc2_b, D, h_, D);
+      const MatrixView hidden(mlp_, M, H);
+      backend_.linear(hm, ConstMatrixView(L.fc1_w, H, D), L.fc1_b, hidden, c.mlp_act);
+      backend_.linear(hidden, ConstMatrixView(L.fc2_w, D, H), L.fc2_b, hm);
     }
     const bool last = li + 1 == layers_.size();
     const float* g = last ? d_final_g_ : layers_[li + 1].d.n1_g;
     const float* bb = last ? d_final_b_ : layers_[li + 1].d.n1_b;
-    backend_.add_scaled_layernorm(x, M, D, D, h_, D, L.ls2, g, bb, eps, last ? out_ : h_, D);
+    backend_.add_scaled_layernorm(xm, hm, L.ls2, engine::Norm{g, bb, eps}, last ? MatrixView(out_, M, D) : hm);
   }
 }
 

@@ -5,10 +5,22 @@
 /// them with Eigen and OpenMP, a CUDA backend implements the same interface.
 ///
 /// Conventions: float32, row-major, activations as [rows, features]
-/// matrices; `ld*` arguments are row strides in elements (so views into a
-/// fused QKV buffer need no copy). Pointers refer to backend memory (host
-/// memory for the CPU backend). Operators never allocate: scratch space is
-/// reserved by reserve() at load time, for the worst case.
+/// matrices passed as views (pp/engine/views.hpp: data, rows, cols and row
+/// stride, so views into a fused QKV buffer need no copy); per-feature
+/// vectors (bias, LayerNorm gamma and beta, LayerScale) as pointers whose
+/// length the matrices fix. Pointers refer to backend memory (host memory for
+/// the CPU backend). Operators never allocate: scratch space is reserved by
+/// reserve_*() at load time, for the worst case.
+///
+/// Preconditions are checked once, here, for every backend: each public
+/// operator validates its operands (shapes that agree, strides >= widths,
+/// no null operand, positive divisors, head counts that divide the width,
+/// masks that name their data) and throws pp::Error naming the operator, the
+/// operand, what was expected and what was given; then it calls the
+/// backend's protected do_*() implementation, which may assume them. An
+/// operator with an empty output returns without calling it. Limits of one
+/// backend (a CUDA grid dimension, shared memory per head) stay in that
+/// backend.
 /// Thread-safety: one caller at a time per backend object.
 
 #include <cstddef>
@@ -17,6 +29,8 @@
 #include <memory>
 #include <string>
 #include <utility>
+
+#include "pp/engine/views.hpp"
 
 namespace pp::engine {
 
@@ -69,23 +83,6 @@ struct AttentionMask {
   }
 };
 
-/// Backend memory for size() floats (host memory for the CPU backend,
-/// device memory for CUDA), freed when the last copy of it goes. Contents are
-/// uninitialised.
-class Buffer {
- public:
-  Buffer() noexcept = default;
-  Buffer(float* data, int64_t size, std::shared_ptr<void> owner) noexcept
-      : data_(data), size_(size), owner_(std::move(owner)) {}
-  float* data() const noexcept { return data_; }
-  int64_t size() const noexcept { return size_; }
-
- private:
-  float* data_ = nullptr;
-  int64_t size_ = 0;
-  std::shared_ptr<void> owner_;
-};
-
 /// A recorded sequence of operators that a backend can replay (a CUDA
 /// graph on the CUDA backend). Opaque; made by Backend::record(), replayed
 /// by the same backend's replay(), destroyed like any object.
@@ -106,6 +103,55 @@ struct SamplerStep {
   bool clip = false;      ///< clip x0 to [-1, 1]
 };
 
+/// LayerNorm over each row: (x - mean) / sqrt(var + eps) * gamma + beta,
+/// gamma and beta [D] in backend memory.
+struct Norm {
+  const float* gamma = nullptr;
+  const float* beta = nullptr;
+  float eps = 1e-5f;
+};
+
+/// Which row of a broadcast operand row i of the output uses:
+/// (i / div) % mod. Position embeddings: {1, M}; one row per frame: {tokens
+/// per frame, frames}; one row per token of a frame: {1, tokens per frame};
+/// one row for all: {1, 1}.
+struct RowBroadcast {
+  int64_t div = 1;
+  int64_t mod = 1;
+};
+
+/// Multi-head attention over `batch` sequences: q [batch * Tq, heads *
+/// head_dim], k and v [batch * Tk, heads * head_dim]; Tq, Tk and head_dim
+/// follow from the views.
+struct AttentionParams {
+  int64_t batch = 1;
+  int64_t heads = 1;
+  float scale = 1.0f;  ///< applied to q k^T, usually 1 / sqrt(head_dim)
+  AttentionMask mask;
+};
+
+/// Rotary position embedding of tokens first..T-1 of each of `batch`
+/// sequences of a [batch * T, heads * head_dim] view; token t uses row
+/// t - first of the tables cos, sin [T - first, rot_dims] (backend memory).
+struct RopeParams {
+  int64_t batch = 1;
+  int64_t first = 0;  ///< tokens before it (CLS, registers) are not rotated
+  int64_t heads = 1;
+  const float* cos = nullptr;
+  const float* sin = nullptr;
+  int64_t rot_dims = 0;  ///< dimensions >= rot_dims of each head are unchanged
+  RopePairing pairing = RopePairing::kHalf;
+};
+
+/// A batch of images, planar: pixels [batch, channels, height, width].
+struct ImageBatch {
+  const float* pixels = nullptr;
+  int64_t batch = 0;
+  int64_t channels = 0;
+  int64_t height = 0;
+  int64_t width = 0;
+};
+
 class Backend {
  public:
   virtual ~Backend() = default;
@@ -120,6 +166,9 @@ class Backend {
   /// Host memory for n floats that upload() and download() move fastest
   /// (page-locked on CUDA, ordinary memory by default). Call at load.
   virtual Buffer allocate_host(int64_t n);
+  /// Backend memory for n bytes (explicit attention masks). Call at load.
+  /// The default takes it from allocate(), rounded up to whole floats.
+  virtual ByteBuffer allocate_bytes(int64_t n);
   /// Host -> backend memory copy of n floats, after the work enqueued
   /// before it. Returns without waiting for the device: ordinary (pageable)
   /// `src_host` memory may be reused at once; page-locked memory (a CUDA
@@ -178,67 +227,74 @@ class Backend {
   /// `max_heads` x `max_batch` (batch, head) pairs. Call at load.
   virtual void reserve_attention(int64_t max_batch, int64_t max_heads, int64_t max_tokens) = 0;
 
-  /// y[M,N] = act(x[M,K] W[N,K]^T + b[N]). `b` may be null.
-  virtual void linear(const float* x, int64_t M, int64_t K, int64_t ldx, const float* W, const float* b, int64_t N,
-                      float* y, int64_t ldy, Activation act = Activation::kNone) = 0;
+  /// y[M,N] = act(x[M,K] w[N,K]^T + bias[N]). `bias` may be null. The
+  /// weight's rows are dense (w.ld == K; a block of a weight's rows is one).
+  void linear(ConstMatrixView x, ConstMatrixView w, const float* bias, MatrixView y,
+              Activation act = Activation::kNone);
 
-  /// y[M,D] = layernorm(x[M,D]) * gamma + beta over each row.
-  virtual void layernorm(const float* x, int64_t M, int64_t D, int64_t ldx, const float* gamma, const float* beta,
-                         float eps, float* y, int64_t ldy) = 0;
+  /// y = layernorm(x) over each row; x and y [M, D].
+  void layernorm(ConstMatrixView x, const Norm& norm, MatrixView y);
 
-  /// x[M,D] += scale[D] * y[M,D] (scale may be null = 1), then
-  /// out[M,D] = layernorm(x) * gamma + beta: the residual add of one block
-  /// fused with the norm that opens the next, one pass over memory.
-  virtual void add_scaled_layernorm(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy,
-                                    const float* scale, const float* gamma, const float* beta, float eps, float* out,
-                                    int64_t ldo) = 0;
+  /// x += scale[D] * y (scale may be null = 1), then out = layernorm(x):
+  /// the residual add of one block fused with the norm that opens the next,
+  /// one pass over memory. x, y and out [M, D].
+  void add_scaled_layernorm(MatrixView x, ConstMatrixView y, const float* scale, const Norm& norm, MatrixView out);
 
-  /// x[i, :] += y[(i / div) % mod, :] for i < M (row broadcast: position
-  /// embeddings (div 1, mod M), one row per frame (div = tokens per frame),
-  /// one row per token of a frame (mod = tokens per frame), one row (mod 1)).
-  virtual void add_rows(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy, int64_t div,
-                        int64_t mod) = 0;
+  /// x[i, :] += y[(i / div) % mod, :] for every row i of x (RowBroadcast).
+  void add_rows(MatrixView x, ConstMatrixView y, RowBroadcast rows);
 
   /// dst[0:n] = src[0:n] (backend memory).
-  virtual void copy(float* dst, const float* src, int64_t n) = 0;
+  void copy(float* dst, const float* src, int64_t n);
 
   /// x[i] = act(x[i]) for n values.
-  virtual void activate(float* x, int64_t n, Activation act) = 0;
+  void activate(float* x, int64_t n, Activation act);
 
   /// y[M,H] = silu(x[M, 0:H]) * x[M, H:2H] (SwiGLU gate on a fused projection).
-  virtual void swiglu(const float* x, int64_t M, int64_t H, int64_t ldx, float* y, int64_t ldy) = 0;
+  void swiglu(ConstMatrixView x, MatrixView y);
 
-  /// x[M,D] += scale[D] * y[M,D] (LayerScale + residual; scale may be null = 1).
-  virtual void add_scaled(float* x, int64_t M, int64_t D, int64_t ldx, const float* y, int64_t ldy,
-                          const float* scale) = 0;
+  /// x += scale[D] * y (LayerScale + residual; scale may be null = 1); x, y [M, D].
+  void add_scaled(MatrixView x, ConstMatrixView y, const float* scale);
 
-  /// Multi-head scaled dot-product attention for B sequences: q [B*Tq, H*hd],
-  /// k and v [B*Tk, H*hd] (row strides ldq/ldk/ldv), out [B*Tq, H*hd] (ldo).
-  /// softmax(q k^T * scale + mask) v, head by head. Keys a causal mask
-  /// hides are skipped, not computed and discarded.
-  virtual void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v, int64_t ldv,
-                         int64_t B, int64_t Tq, int64_t Tk, int64_t heads, int64_t head_dim, float scale,
-                         const AttentionMask& mask, float* out, int64_t ldo) = 0;
+  /// out = softmax(q k^T * scale + mask) v, head by head, for each of
+  /// p.batch sequences (AttentionParams). Keys a causal mask hides are
+  /// skipped, not computed and discarded.
+  void attention(ConstMatrixView q, ConstMatrixView k, ConstMatrixView v, const AttentionParams& p, MatrixView out);
 
-  /// Rotary position embedding, in place, on every head of the tokens
-  /// first..T-1 of each of B sequences: x [B*T, heads*head_dim] (row stride
-  /// ldx; a view into a fused QKV buffer). Token t uses row t - first of the
-  /// per-dimension tables cos, sin [T - first, rot_dims]; for a pair (a, b)
-  /// of `pairing`, x'[a] = x[a] cos[a] - x[b] sin[a] and
-  /// x'[b] = x[b] cos[b] + x[a] sin[b]. Dimensions >= rot_dims are unchanged.
-  virtual void rope(float* x, int64_t ldx, int64_t B, int64_t T, int64_t first, int64_t heads, int64_t head_dim,
-                    const float* cos, const float* sin, int64_t rot_dims, RopePairing pairing) = 0;
+  /// Rotary position embedding, in place (RopeParams): for a pair (a, b) of
+  /// `pairing`, x'[a] = x[a] cos[a] - x[b] sin[a] and
+  /// x'[b] = x[b] cos[b] + x[a] sin[b].
+  void rope(MatrixView x, const RopeParams& p);
 
   /// One sampler update of n values in place: x0 = (x - sb * eps) / sa,
   /// clipped to [-1, 1] with `clip`; DDIM: x = sap * x0 + s1ap * eps; DDPM:
   /// x = c0 * x0 + c1 * x, plus sd * noise[i] when `noise` is not null.
-  virtual void sampler_step(float* x, const float* eps, int64_t n, const SamplerStep& k, const float* noise) = 0;
+  void sampler_step(float* x, const float* eps, int64_t n, const SamplerStep& k, const float* noise);
 
-  /// Non-overlapping patch convolution (Conv2d with kernel = stride = p):
-  /// pixels [B, C, H, W] -> out [B * (H/p) * (W/p), D] (row-major patches),
-  /// weight [D, C*p*p], bias [D]. Uses `scratch` of B*(H/p)*(W/p)*C*p*p floats.
-  virtual void patch_embed(const float* pixels, int64_t B, int64_t C, int64_t H, int64_t W, int64_t p,
-                           const float* weight, const float* bias, int64_t D, float* scratch, float* out) = 0;
+  /// Non-overlapping patch convolution (Conv2d with kernel = stride =
+  /// patch): out [batch * (H/patch) * (W/patch), D] (row-major patches) from
+  /// weight [D, C * patch * patch] and bias [D]. Uses `scratch` of
+  /// out.rows * C * patch * patch floats.
+  void patch_embed(const ImageBatch& images, int64_t patch, ConstMatrixView weight, const float* bias, float* scratch,
+                   MatrixView out);
+
+ protected:
+  /// The implementations, called with checked operands (see the file
+  /// comment) and a non-empty output.
+  virtual void do_linear(ConstMatrixView x, ConstMatrixView w, const float* bias, MatrixView y, Activation act) = 0;
+  virtual void do_layernorm(ConstMatrixView x, const Norm& norm, MatrixView y) = 0;
+  virtual void do_add_scaled_layernorm(MatrixView x, ConstMatrixView y, const float* scale, const Norm& norm,
+                                       MatrixView out) = 0;
+  virtual void do_add_rows(MatrixView x, ConstMatrixView y, RowBroadcast rows) = 0;
+  virtual void do_copy(float* dst, const float* src, int64_t n) = 0;
+  virtual void do_activate(float* x, int64_t n, Activation act) = 0;
+  virtual void do_swiglu(ConstMatrixView x, MatrixView y) = 0;
+  virtual void do_add_scaled(MatrixView x, ConstMatrixView y, const float* scale) = 0;
+  virtual void do_attention(ConstMatrixView q, ConstMatrixView k, ConstMatrixView v, const AttentionParams& p,
+                            MatrixView out) = 0;
+  virtual void do_rope(MatrixView x, const RopeParams& p) = 0;
+  virtual void do_sampler_step(float* x, const float* eps, int64_t n, const SamplerStep& k, const float* noise) = 0;
+  virtual void do_patch_embed(const ImageBatch& images, int64_t patch, ConstMatrixView weight, const float* bias,
+                              float* scratch, MatrixView out) = 0;
 };
 
 /// The CPU backend (OpenBLAS sgemm, Eigen array code, OpenMP). `threads`
