@@ -1,0 +1,149 @@
+// What the policy's trunk and heads share (policy_parts.hpp).
+
+#include "policy_parts.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+
+#include "pp/util/checksum.hpp"
+#include "pp/util/error.hpp"
+
+namespace pp::models::detail {
+
+const float* place(Backend& be, std::vector<engine::Buffer>& store, const Tensor& t) {
+  if (t.empty()) return nullptr;
+  if (be.host_memory()) return t.data();
+  store.push_back(be.allocate(t.size()));
+  be.upload(store.back().data(), t.data(), t.size());
+  return store.back().data();
+}
+
+Tensor columns(const Tensor& w, int64_t c0, int64_t n) {
+  Tensor out({w.dim(0), n});
+  for (int64_t r = 0; r < w.dim(0); ++r) {
+    std::memcpy(out.data() + r * n, w.data() + r * w.dim(1) + c0, static_cast<size_t>(n) * sizeof(float));
+  }
+  return out;
+}
+
+Tensor Weights::take(const std::string& name) {
+  auto it = m_.find(name);
+  if (it == m_.end()) throw Error("policy: internal: tensor " + name + " not loaded");
+  Tensor t = std::move(it->second);
+  m_.erase(it);
+  return t;
+}
+
+Lin Weights::lin(const std::string& name, bool bias) {
+  Lin l;
+  l.w = take(name + ".weight");
+  l.out = l.w.dim(0);
+  l.in = l.w.dim(1);
+  if (bias) l.b = take(name + ".bias");
+  l.dw = detail::place(be_, store_, l.w);
+  l.db = detail::place(be_, store_, l.b);
+  return l;
+}
+
+LayerNormW Weights::norm(const std::string& name) {
+  LayerNormW n{take(name + ".weight"), take(name + ".bias")};
+  n.dg = detail::place(be_, store_, n.g);
+  n.db = detail::place(be_, store_, n.b);
+  return n;
+}
+
+std::vector<Lin> Weights::mlp(const std::string& name, size_t hidden_layers) {
+  std::vector<Lin> v;
+  for (size_t i = 0; i <= hidden_layers; ++i) v.push_back(lin(name + "." + std::to_string(i)));
+  return v;
+}
+
+Work Runtime::work(int64_t n, bool host_side) {
+  Work w;
+  const int64_t n1 = std::max<int64_t>(n, 1);
+  if (be.host_memory()) {
+    w.host = be.allocate(n1);
+    std::fill(w.host.data(), w.host.data() + n1, 0.0f);
+    w.p = w.host.data();
+  } else {
+    if (host_side) w.host = be.allocate_host(n1);
+    memory.push_back(be.allocate(n));
+    w.p = memory.back().data();
+  }
+  return w;
+}
+
+void Runtime::set_graphs(bool on) {
+  graphs = std::make_unique<engine::GraphCache>(be, on);
+  region_flops.clear();
+}
+
+void Runtime::linear(ConstMatrixView x, ConstMatrixView w, const float* b, MatrixView y, Activation act) {
+  be.linear(x, w, b, y, act);
+  flops += 2.0 * static_cast<double>(x.rows) * static_cast<double>(x.cols) * static_cast<double>(w.rows);
+}
+
+void Runtime::lin(const Lin& l, const float* x, int64_t M, float* y, Activation act) {
+  linear(ConstMatrixView(x, M, l.in), l.weight(), l.bias(), MatrixView(y, M, l.out), act);
+}
+
+void Runtime::attention(ConstMatrixView q, ConstMatrixView k, ConstMatrixView v, int64_t heads,
+                        const AttentionMask& mask, MatrixView out) {
+  engine::AttentionParams ap;
+  ap.heads = heads;
+  ap.scale = 1.0f / std::sqrt(static_cast<float>(q.cols / heads));
+  ap.mask = mask;
+  be.attention(q, k, v, ap, out);
+  double keys = 0;
+  for (int64_t i = 0; i < q.rows; ++i) keys += static_cast<double>(mask.key_end(i, k.rows));
+  flops += 4.0 * keys * static_cast<double>(q.cols);
+}
+
+const float* Runtime::run_mlp(const std::vector<Lin>& layers, const float* in, size_t count, float* a, float* b) {
+  const float* cur = in;
+  for (size_t i = 0; i < count; ++i) {
+    float* dst = i % 2 == 0 ? a : b;
+    lin(layers[i], cur, 1, dst, i + 1 < layers.size() ? Activation::kRelu : Activation::kNone);
+    cur = dst;
+  }
+  return cur;
+}
+
+uint64_t Runtime::key(Region r, uint64_t a, uint64_t b) noexcept {
+  const uint64_t k[3] = {static_cast<uint64_t>(r), a, b};
+  return hash64(k, sizeof(k));
+}
+
+void Runtime::region(uint64_t k, const std::function<void()>& ops) {
+  struct Ctx {
+    Runtime* self;
+    const std::function<void()>* ops;
+    double before;
+    bool ran;
+  } ctx{this, &ops, flops, false};
+  Ctx* c = &ctx;  // captured alone: the std::function stores it without allocating
+  graphs->run(k, [c] {
+    c->self->flops = c->before;  // a failed recording counted too: start again
+    c->ran = true;
+    (*c->ops)();
+  });
+  auto it = region_flops.find(k);
+  if (ctx.ran) {
+    if (it == region_flops.end()) {
+      region_flops.emplace(k, flops - ctx.before);
+    } else {
+      it->second = flops - ctx.before;
+    }
+  } else {
+    flops = ctx.before + (it != region_flops.end() ? it->second : 0.0);
+  }
+}
+
+float Runtime::normal() {
+  const double u1 = 1.0 - std::generate_canonical<double, 53>(rng);
+  const double u2 = std::generate_canonical<double, 53>(rng);
+  return static_cast<float>(std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * M_PI * u2));
+}
+
+}  // namespace pp::models::detail
