@@ -270,4 +270,33 @@ TEST(Encoders, RandomFoldersOfEveryFamilyLoad) {
   fs::remove_all(dir);
 }
 
+// The flops a forward counts are those of the blocks it ran: patch
+// embedding, then per layer the fused QKV, attention (2 products over every
+// key), the output projection and the MLP (SwiGLU: a [2H, D] projection).
+TEST(Encoders, CountsTheFlopsItExecutes) {
+  auto backend = pp::engine::make_cpu_backend(1);
+  auto dir = pp::test::temp_dir();
+  for (auto c : {pp::models::dinov2_small_config(), pp::models::dinov3_small_plus_config()}) {
+    c.layers = 2;
+    const std::string d = dir + "/" + c.model_type;
+    pp::models::write_random_encoder(d, c, 5);
+    pp::models::VitOptions o;
+    o.max_batch = 2;
+    pp::models::VisionEncoder m(d, o, *backend);
+    const int64_t B = 2, side = 4 * c.patch;
+    std::vector<float> px(static_cast<size_t>(B * 3 * side * side), 0.1f);
+    const auto out = m.forward(px.data(), B, side, side);
+    const double D = static_cast<double>(c.hidden), H = static_cast<double>(c.mlp_hidden);
+    const double T = static_cast<double>(out.tokens), N = static_cast<double>(out.patches);
+    const double mlp = c.gated ? 3 * D * H : 2 * D * H;
+    const double per_layer = T * (3 * D * D + D * D + mlp) + 2 * T * T * D;
+    const double expected =
+        2.0 * static_cast<double>(B) * (N * D * 3 * static_cast<double>(c.patch * c.patch) + c.layers * per_layer);
+    EXPECT_NEAR(m.last_run_flops(), expected, expected * 1e-12) << c.model_type;
+    m.forward(px.data(), B, side, side);
+    EXPECT_NEAR(m.last_run_flops(), expected, expected * 1e-12) << c.model_type << ", second forward";
+  }
+  fs::remove_all(dir);
+}
+
 }  // namespace

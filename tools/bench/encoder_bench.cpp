@@ -7,7 +7,8 @@
 // ViT-S/14 (dinov2-small) at batch 1 and 2, WebSSL ViT-L/14 (SwiGLU),
 // DINOv3 ViT-S/16+, SigLIP 2 base/16 and V-JEPA 2 ViT-L/16 at batch 1,
 // each with every thread count. Prints the output shape, median and p90
-// and the achieved GFLOPS (2 * MACs of the GEMMs and attention / median).
+// and the achieved GFLOPS (the flops the model counts as executed: patch
+// embedding, GEMMs and attention; / median).
 // With --backend cuda the time is host to host: pixels uploaded, tokens
 // downloaded (the camera-encoder's path), on one stream, after warm-up.
 // --graphs 1 (default) runs the forward pass as one recorded CUDA graph per
@@ -28,19 +29,6 @@
 #include "pp/util/args.hpp"
 #include "pp/util/error.hpp"
 #include "pp/util/time.hpp"
-
-namespace {
-
-double vit_gflop(const pp::models::VitConfig& c, int64_t batch, int64_t tokens) {
-  const double D = static_cast<double>(c.hidden), T = static_cast<double>(tokens), H = static_cast<double>(c.mlp_hidden);
-  const double patches = T - static_cast<double>(c.prefix_tokens());
-  const double mlp = c.gated ? (D * 2 * H + H * D) : (D * H + H * D);
-  const double per_layer = T * (3 * D * D + D * D + mlp) + 2 * T * T * D;  // MACs
-  const double embed = patches * D * 3 * static_cast<double>(c.patch * c.patch);
-  return 2.0 * static_cast<double>(batch) * (per_layer * static_cast<double>(c.layers) + embed) / 1e9;
-}
-
-}  // namespace
 
 int main(int argc, char** argv) {
   try {
@@ -119,7 +107,7 @@ int main(int argc, char** argv) {
       const std::string shape = std::to_string(o.grid_h) + "x" + std::to_string(o.grid_w) + "x" + std::to_string(o.dim);
       std::printf("%-26s %-12s %5lld %7d %10.3f %10.3f %8.0f %6lld\n", c.name.c_str(), shape.c_str(),
                   static_cast<long long>(c.batch), c.threads, med, p90,
-                  vit_gflop(model.config(), c.batch, o.tokens) / (med / 1e3),
+                  model.last_run_flops() / 1e9 / (med / 1e3),
                   static_cast<long long>(model.graphs().graphs()));
       if (graphs != 0 && !model.graphs().active() && model.graphs().reason() != "the backend has no graphs") {
         std::printf("  (graphs not used: %s)\n", model.graphs().reason().c_str());

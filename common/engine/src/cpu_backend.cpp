@@ -217,12 +217,7 @@ class CpuBackend final : public Backend {
   }
 
   void do_rope(MatrixView xv, const RopeParams& p) override {
-    float* x = xv.data;
-    const int64_t ldx = xv.ld, B = p.batch, T = xv.rows / p.batch, first = p.first, heads = p.heads;
-    const int64_t hd = xv.cols / p.heads, R = p.rot_dims;
-    const float* cos = p.cos;
-    const float* sin = p.sin;
-    const RopePairing pairing = p.pairing;
+    const auto [x, ldx, B, T, first, heads, hd, cos, sin, R, pairing] = unpack(xv, p);
     const int64_t n = T - first;
     if (n <= 0 || R <= 0) return;
     parallel_for(B * n, [&](int64_t r) {
@@ -264,14 +259,7 @@ class CpuBackend final : public Backend {
 
   void do_attention(ConstMatrixView qv, ConstMatrixView kv, ConstMatrixView vv, const AttentionParams& p,
                     MatrixView ov) override {
-    const float* q = qv.data;
-    const float* k = kv.data;
-    const float* v = vv.data;
-    float* out = ov.data;
-    const int64_t ldq = qv.ld, ldk = kv.ld, ldv = vv.ld, ldo = ov.ld, B = p.batch, heads = p.heads;
-    const int64_t Tq = qv.rows / B, Tk = kv.rows / B, hd = qv.cols / heads;
-    const float scale = p.scale;
-    const AttentionMask& mask = p.mask;
+    const auto [q, k, v, out, ldq, ldk, ldv, ldo, B, Tq, Tk, heads, hd, scale, mask] = unpack(qv, kv, vv, p, ov);
     if (omp_in_parallel()) throw Error("cpu attention: called inside an OpenMP parallel region (one caller at a time)");
     if (static_cast<size_t>(Tq * Tk) > scratch_per_thread_) {
       throw Error("cpu attention: " + std::to_string(Tq) + "x" + std::to_string(Tk) +

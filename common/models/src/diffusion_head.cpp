@@ -13,6 +13,8 @@
 #include <algorithm>
 #include <cmath>
 #include <string>
+#include <tuple>
+#include <utility>
 
 #include "action_head.hpp"
 #include "pp/util/error.hpp"
@@ -55,9 +57,11 @@ class DiffusionHead final : public ActionHead {
     }
     for (int64_t l = 0; l < d.layers; ++l) {
       const std::string p = "head.layers." + std::to_string(l);
-      dlayers.push_back({w.norm(p + ".norm1"), w.norm(p + ".norm2"), w.norm(p + ".norm3"), w.lin(p + ".self_attn.qkv"),
-                         w.lin(p + ".self_attn.out"), w.lin(p + ".cross_attn.q"), w.lin(p + ".cross_attn.kv"),
-                         w.lin(p + ".cross_attn.out"), w.lin(p + ".ff1"), w.lin(p + ".ff2")});
+      DLayer ly{w.norm(p + ".norm1"), w.norm(p + ".norm2"), w.norm(p + ".norm3"), w.lin(p + ".self_attn.qkv"),
+                w.lin(p + ".self_attn.out"), w.lin(p + ".cross_attn.q"), w.lin(p + ".cross_attn.kv"),
+                w.lin(p + ".cross_attn.out"), w.lin(p + ".ff1"), w.lin(p + ".ff2"), {}};
+      ly.pre = pre_norm_block(ly.qkv, ly.out, ly.ff1, ly.ff2, Activation::kGeluExact);
+      dlayers.push_back(std::move(ly));
     }
     dln_f = w.norm("head.ln_f");
     dhead = w.lin("head.head");
@@ -69,13 +73,8 @@ class DiffusionHead final : public ActionHead {
     mem2 = rt_.work(std::max(N, d.train_steps) * Dd);
     kv = rt_.work(d.layers * M * 2 * Dd);
     sample = rt_.work(H * A, true);
-    dx = rt_.work(H * Dd);
-    dh = rt_.work(H * Dd);
-    dqkv = rt_.work(H * 3 * Dd);
-    da = rt_.work(H * Dd);
-    dy = rt_.work(H * Dd);
+    std::tie(dx, dh, dqkv, da, dy, dm) = rt_.block_work(H, Dd, d.mlp_hidden);
     dq = rt_.work(H * Dd);
-    dm = rt_.work(H * d.mlp_hidden);
     eps = rt_.work(H * A);
     step_noise = rt_.work(d.train_steps * H * A, true);
     rt_.be.reserve_attention(1, std::max(cfg.trunk.heads, d.heads), std::max({N, M, H}));  // trunk, cross- and self-attention
@@ -164,28 +163,29 @@ class DiffusionHead final : public ActionHead {
       cross_mask.allowed = d_cross_allowed;
     }
     const int64_t L = static_cast<int64_t>(dlayers.size());
+    const BlockBuffers buf{dhm, dqkvm, dam, dym, MatrixView(dm.p, H, d.mlp_hidden), MatrixView()};
+    SelfAttentionSpec self;
+    self.params.heads = d.heads;
+    self.params.scale = 1.0f / std::sqrt(static_cast<float>(Dd / d.heads));
+    self.params.mask = self_mask;
     rt_.be.layernorm(dxm, dlayers[0].n1.with_eps(e), dhm);
     for (int64_t l = 0; l < L; ++l) {
       const DLayer& ly = dlayers[static_cast<size_t>(l)];
       float* kvl = kv.p + l * M * 2 * Dd;
       rt_.be.copy(kvl, time_kv.p + (l * d.train_steps + t) * 2 * Dd, 2 * Dd);
-      rt_.lin(ly.qkv, dh.p, H, dqkv.p);
-      rt_.attention(dqkvm.cols_from(0, Dd), dqkvm.cols_from(Dd, Dd), dqkvm.cols_from(2 * Dd, Dd), d.heads, self_mask,
-                dam);
-      rt_.lin(ly.out, da.p, H, dy.p);
-      rt_.be.add_scaled_layernorm(dxm, dym, nullptr, ly.n2.with_eps(e), dhm);
+      self_attention_sublayer(rt_, ly.pre, self, dxm, buf, ly.n2.with_eps(e));
+      // Cross-attention to [time token, obs tokens], between the block's
+      // two sublayers.
       rt_.lin(ly.cq, dh.p, H, dq.p);
       const MatrixView kvm(kvl, M, 2 * Dd);  // [time token, obs tokens] x [keys, values]
       rt_.attention(ConstMatrixView(dq.p, H, Dd), kvm.cols_from(0, Dd), kvm.cols_from(Dd, Dd), d.heads, cross_mask, dam);
       rt_.lin(ly.cout, da.p, H, dy.p);
       rt_.be.add_scaled_layernorm(dxm, dym, nullptr, ly.n3.with_eps(e), dhm);
-      rt_.lin(ly.ff1, dh.p, H, dm.p, Activation::kGeluExact);
-      rt_.lin(ly.ff2, dm.p, H, dy.p);
       if (l + 1 < L) {
-        const DLayer& nx = dlayers[static_cast<size_t>(l + 1)];
-        rt_.be.add_scaled_layernorm(dxm, dym, nullptr, nx.n1.with_eps(e), dhm);
+        const engine::Norm next = dlayers[static_cast<size_t>(l + 1)].n1.with_eps(e);
+        mlp_sublayer(rt_, ly.pre, dxm, buf, &next, dhm);
       } else {
-        rt_.be.add_scaled(dxm, dym, nullptr);
+        mlp_sublayer(rt_, ly.pre, dxm, buf, nullptr, MatrixView());
       }
     }
     rt_.be.layernorm(dxm, dln_f.with_eps(e), dhm);
@@ -283,6 +283,7 @@ class DiffusionHead final : public ActionHead {
   struct DLayer {
     LayerNormW n1, n2, n3;
     Lin qkv, out, cq, ckv, cout, ff1, ff2;
+    PreNormBlock pre;  // qkv, out, ff1, ff2 as a shared block (blocks.hpp)
   };
   std::vector<DLayer> dlayers;
   LayerNormW dln_f;

@@ -11,12 +11,18 @@
 
 namespace pp::models::detail {
 
-const float* place(Backend& be, std::vector<engine::Buffer>& store, const Tensor& t) {
-  if (t.empty()) return nullptr;
-  if (be.host_memory()) return t.data();
-  store.push_back(be.allocate(t.size()));
-  be.upload(store.back().data(), t.data(), t.size());
-  return store.back().data();
+PreNormBlock pre_norm_block(const Lin& qkv, const Lin& o, const Lin& fc1, const Lin& fc2, Activation act) {
+  PreNormBlock b;
+  b.qkv_w = qkv.weight();
+  b.qkv_b = qkv.bias();
+  b.o_w = o.weight();
+  b.o_b = o.bias();
+  b.fc1_w = fc1.weight();
+  b.fc1_b = fc1.bias();
+  b.fc2_w = fc2.weight();
+  b.fc2_b = fc2.bias();
+  b.act = act;
+  return b;
 }
 
 Tensor columns(const Tensor& w, int64_t c0, int64_t n) {
@@ -41,15 +47,15 @@ Lin Weights::lin(const std::string& name, bool bias) {
   l.out = l.w.dim(0);
   l.in = l.w.dim(1);
   if (bias) l.b = take(name + ".bias");
-  l.dw = detail::place(be_, store_, l.w);
-  l.db = detail::place(be_, store_, l.b);
+  l.dw = place_weight(be_, store_, l.w);
+  l.db = place_weight(be_, store_, l.b);
   return l;
 }
 
 LayerNormW Weights::norm(const std::string& name) {
   LayerNormW n{take(name + ".weight"), take(name + ".bias")};
-  n.dg = detail::place(be_, store_, n.g);
-  n.db = detail::place(be_, store_, n.b);
+  n.dg = place_weight(be_, store_, n.g);
+  n.db = place_weight(be_, store_, n.b);
   return n;
 }
 
@@ -74,14 +80,14 @@ Work Runtime::work(int64_t n, bool host_side) {
   return w;
 }
 
+std::tuple<Work, Work, Work, Work, Work, Work> Runtime::block_work(int64_t rows, int64_t width, int64_t hidden) {
+  return {work(rows * width), work(rows * width), work(rows * 3 * width), work(rows * width), work(rows * width),
+          work(rows * hidden)};
+}
+
 void Runtime::set_graphs(bool on) {
   graphs = std::make_unique<engine::GraphCache>(be, on);
   region_flops.clear();
-}
-
-void Runtime::linear(ConstMatrixView x, ConstMatrixView w, const float* b, MatrixView y, Activation act) {
-  be.linear(x, w, b, y, act);
-  flops += 2.0 * static_cast<double>(x.rows) * static_cast<double>(x.cols) * static_cast<double>(w.rows);
 }
 
 void Runtime::lin(const Lin& l, const float* x, int64_t M, float* y, Activation act) {
@@ -94,10 +100,7 @@ void Runtime::attention(ConstMatrixView q, ConstMatrixView k, ConstMatrixView v,
   ap.heads = heads;
   ap.scale = 1.0f / std::sqrt(static_cast<float>(q.cols / heads));
   ap.mask = mask;
-  be.attention(q, k, v, ap, out);
-  double keys = 0;
-  for (int64_t i = 0; i < q.rows; ++i) keys += static_cast<double>(mask.key_end(i, k.rows));
-  flops += 4.0 * keys * static_cast<double>(q.cols);
+  OpCounter::attention(q, k, v, ap, out);
 }
 
 const float* Runtime::run_mlp(const std::vector<Lin>& layers, const float* in, size_t count, float* a, float* b) {

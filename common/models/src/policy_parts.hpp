@@ -11,9 +11,11 @@
 #include <memory>
 #include <random>
 #include <string>
+#include <tuple>
 #include <unordered_map>
 #include <vector>
 
+#include "blocks.hpp"
 #include "pp/engine/backend.hpp"
 #include "pp/engine/graph_cache.hpp"
 #include "pp/engine/tensor.hpp"
@@ -44,9 +46,9 @@ struct LayerNormW {
   engine::Norm with_eps(float eps) const noexcept { return engine::Norm{dg, db, eps}; }
 };
 
-// `t` in backend memory: t itself on a host-memory backend, else an uploaded
-// copy kept in `store`. Empty tensors give null.
-const float* place(Backend& be, std::vector<engine::Buffer>& store, const Tensor& t);
+// A pre-norm block (blocks.hpp) over placed layers: fused QKV, output
+// projection, MLP in and out (no LayerScale, not gated).
+PreNormBlock pre_norm_block(const Lin& qkv, const Lin& o, const Lin& fc1, const Lin& fc2, Activation act);
 
 // Columns [c0, c0+n) of a row-major [rows, cols] matrix, as its own matrix.
 Tensor columns(const Tensor& w, int64_t c0, int64_t n);
@@ -63,8 +65,9 @@ class Weights {
   LayerNormW norm(const std::string& name);
   // Layers name.0 .. name.<hidden_layers>.
   std::vector<Lin> mlp(const std::string& name, size_t hidden_layers);
-  // Places a tensor taken with take() in backend memory.
-  const float* place(const Tensor& t) { return detail::place(be_, store_, t); }
+  // Places a tensor taken with take() in backend memory (place_weight:
+  // its host copy is freed on device backends).
+  const float* place(Tensor& t) { return place_weight(be_, store_, t); }
 
  private:
   std::map<std::string, Tensor> m_;
@@ -84,13 +87,13 @@ struct Work {
 // The device regions of a policy (engine::GraphCache keys).
 enum class Region : uint64_t { kTrunk = 1, kCondition, kDenoise, kVqReadout, kVqBin2, kVqDecoder };
 
-class Runtime {
+// OpCounter's `be` and `flops` (of the current run, as executed) are the
+// policy's backend and flop count.
+class Runtime : public OpCounter {
  public:
-  Runtime(Backend& backend, uint64_t seed) : be(backend), rng(seed), seed0(seed) {}
+  Runtime(Backend& backend, uint64_t seed) : OpCounter(backend), rng(seed), seed0(seed) {}
 
-  Backend& be;
   std::vector<engine::Buffer> memory;  // backend memory (device backends)
-  double flops = 0;                    // of the current run, as executed
   std::mt19937_64 rng;
   uint64_t seed0 = 0;
   // Graphs of the device regions, and the flops each region counted when it
@@ -101,10 +104,13 @@ class Runtime {
   // Backend memory for n floats; `host_side`: also readable on the host.
   Work work(int64_t n, bool host_side = false);
   void set_graphs(bool on);
+  // The workspaces of a block over `rows` rows of `width` with an MLP of
+  // `hidden`: x, h, qkv, attn, y, mlp.
+  std::tuple<Work, Work, Work, Work, Work, Work> block_work(int64_t rows, int64_t width, int64_t hidden);
 
   // Operators that count the work they execute.
-  void linear(ConstMatrixView x, ConstMatrixView w, const float* b, MatrixView y,
-              Activation act = Activation::kNone);
+  using OpCounter::attention;
+  using OpCounter::linear;
   // Layer `l` on M dense rows.
   void lin(const Lin& l, const float* x, int64_t M, float* y, Activation act = Activation::kNone);
   // Scaled (1/sqrt(head_dim)) attention of one sequence.

@@ -3,7 +3,10 @@
 #include "trunk.hpp"
 
 #include <algorithm>
+#include <cmath>
 #include <cstring>
+#include <tuple>
+#include <utility>
 
 #include "pp/util/error.hpp"
 
@@ -65,8 +68,10 @@ Trunk::Trunk(const PolicyConfig& config, Runtime& rt, Weights& w) : cfg(config),
   d_pos = w.place(pos);
   for (int64_t l = 0; l < cfg.trunk.layers; ++l) {
     const std::string p = "trunk.blocks." + std::to_string(l);
-    blocks.push_back({w.norm(p + ".ln_1"), w.norm(p + ".ln_2"), w.lin(p + ".attn.c_attn"), w.lin(p + ".attn.c_proj"),
-                      w.lin(p + ".mlp.c_fc"), w.lin(p + ".mlp.c_proj")});
+    Block b{w.norm(p + ".ln_1"), w.norm(p + ".ln_2"), w.lin(p + ".attn.c_attn"), w.lin(p + ".attn.c_proj"),
+            w.lin(p + ".mlp.c_fc"), w.lin(p + ".mlp.c_proj"), {}};
+    b.pre = pre_norm_block(b.qkv, b.proj, b.fc, b.cproj, cfg.trunk.activation);
+    blocks.push_back(std::move(b));
   }
   if (!blocks.empty()) {
     // The VQ-BeT head prunes the last block to keys/values for all tokens
@@ -87,12 +92,7 @@ Trunk::Trunk(const PolicyConfig& config, Runtime& rt, Weights& w) : cfg(config),
     goal_rows = rt_.work(P * E);
     goal_in = rt_.work(std::max(P * D, o.goal_dim), true);
   }
-  x = rt_.work(N * E);
-  h = rt_.work(N * E);
-  qkv = rt_.work(N * 3 * E);
-  att = rt_.work(N * E);
-  y = rt_.work(N * E);
-  mlp = rt_.work(N * Hm);
+  std::tie(x, h, qkv, att, y, mlp) = rt_.block_work(N, E, Hm);
   out = rt_.work(N * R);
   rt_.be.reserve_attention(1, cfg.trunk.heads, N);
   ops_[0] = [this] { layers(false); };
@@ -235,40 +235,24 @@ void Trunk::layers(bool last_only) {
                                                           : AttentionMask::Kind::kNone;
   const float eps_ln = static_cast<float>(cfg.trunk.eps);
   const int64_t L = static_cast<int64_t>(blocks.size());
-  const auto act = cfg.trunk.activation;
+  const BlockBuffers buf{hm, qkvm, attm, ym, MatrixView(mlp.p, N, Hm), MatrixView()};
+  SelfAttentionSpec spec;
+  spec.params.heads = cfg.trunk.heads;
+  spec.params.scale = 1.0f / std::sqrt(static_cast<float>(E / cfg.trunk.heads));
+  spec.params.mask = mask;
   if (L > 0) rt_.be.layernorm(xm, blocks[0].ln1.with_eps(eps_ln), hm);
   for (int64_t l = 0; l < L; ++l) {
     const Block& b = blocks[static_cast<size_t>(l)];
-    const bool prune = last_only && l == L - 1;
-    if (!prune) {
-      rt_.lin(b.qkv, h.p, N, qkv.p);
-      rt_.attention(qkvm.cols_from(0, E), qkvm.cols_from(E, E), qkvm.cols_from(2 * E, E), cfg.trunk.heads, mask, attm);
-      rt_.lin(b.proj, att.p, N, y.p);
-      rt_.be.add_scaled_layernorm(xm, ym, nullptr, b.ln2.with_eps(eps_ln), hm);
-      rt_.lin(b.fc, h.p, N, mlp.p, act);
-      rt_.lin(b.cproj, mlp.p, N, y.p);
-      if (l + 1 < L) {
-        const Block& nb = blocks[static_cast<size_t>(l + 1)];
-        rt_.be.add_scaled_layernorm(xm, ym, nullptr, nb.ln1.with_eps(eps_ln), hm);
-      } else {
-        rt_.be.add_scaled(xm, ym, nullptr);
-      }
+    // The last layer of a read-out of the newest token only: keys and
+    // values of every token, the rest for that token.
+    spec.first_query = last_only && l == L - 1 ? N - 1 : 0;
+    self_attention_sublayer(rt_, b.pre, spec, xm, buf, b.ln2.with_eps(eps_ln));
+    const int64_t n = N - spec.first_query;
+    if (l + 1 < L) {
+      const engine::Norm next = blocks[static_cast<size_t>(l + 1)].ln1.with_eps(eps_ln);
+      mlp_sublayer(rt_, b.pre, xm, buf, &next, hm);
     } else {
-      // Keys and values of every token; the query and everything after it
-      // for the last token only.
-      // (rows E..3E of the fused weight: keys and values; rows 0..E: queries)
-      rt_.linear(hm, b.qkv.weight().rows_from(E, 2 * E), b.qkv.db + E, qkvm.cols_from(E, 2 * E));
-      const MatrixView q_last = qkvm.rows_from(N - 1, 1).cols_from(0, E);
-      rt_.linear(hm.rows_from(N - 1, 1), b.qkv.weight().rows_from(0, E), b.qkv.db, q_last);
-      AttentionMask m1 = mask;
-      m1.query_offset = N - 1;
-      rt_.attention(q_last, qkvm.cols_from(E, E), qkvm.cols_from(2 * E, E), cfg.trunk.heads, m1, attm.rows_from(0, 1));
-      const MatrixView x_last = xm.rows_from(N - 1, 1);
-      rt_.lin(b.proj, att.p, 1, y.p);
-      rt_.be.add_scaled_layernorm(x_last, ym.rows_from(0, 1), nullptr, b.ln2.with_eps(eps_ln), hm.rows_from(0, 1));
-      rt_.lin(b.fc, h.p, 1, mlp.p, act);
-      rt_.lin(b.cproj, mlp.p, 1, y.p);
-      rt_.be.add_scaled(x_last, ym.rows_from(0, 1), nullptr);
+      mlp_sublayer(rt_, b.pre, xm.rows_from(spec.first_query, n), buf.first_rows(n), nullptr, MatrixView());
     }
   }
   const int64_t rows = last_only ? 1 : N;

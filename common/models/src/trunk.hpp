@@ -58,6 +58,7 @@ class Trunk {
   struct Block {
     LayerNormW ln1, ln2;
     Lin qkv, proj, fc, cproj;
+    PreNormBlock pre;  // the same weights as a shared block (blocks.hpp)
   };
   std::vector<Block> blocks;
   LayerNormW ln_f;

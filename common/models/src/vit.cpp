@@ -3,6 +3,7 @@
 #include <cmath>
 #include <cstring>
 
+#include "blocks.hpp"
 #include "pp/engine/interpolate.hpp"
 #include "pp/engine/json_config.hpp"
 #include "pp/engine/safetensors.hpp"
@@ -195,17 +196,10 @@ struct VisionEncoder::Layer {
   struct {  // in backend memory; null where absent (no bias, no LayerScale)
     const float *n1_g, *n1_b, *qkv_w, *qkv_b, *o_w, *o_b, *ls1, *n2_g, *n2_b, *fc1_w, *fc1_b, *fc2_w, *fc2_b, *ls2;
   } d;
+  detail::PreNormBlock pre;  // the same weights as a shared block (blocks.hpp)
 };
 
-const float* VisionEncoder::place(Tensor& t) {
-  if (t.size() == 0) return nullptr;
-  if (backend_.host_memory()) return t.data();
-  engine::Buffer b = backend_.allocate(t.size());
-  backend_.upload(b.data(), t.data(), t.size());
-  t = Tensor();
-  memory_.push_back(std::move(b));
-  return memory_.back().data();
-}
+const float* VisionEncoder::place(Tensor& t) { return detail::place_weight(backend_, memory_, t); }
 
 float* VisionEncoder::activation(int64_t n) {
   if (backend_.host_memory()) {
@@ -416,6 +410,18 @@ VisionEncoder::VisionEncoder(const std::string& model_dir, const VitOptions& opt
     if (c.mlp_bias) L.fc2_b = w.read(pre + K.fc2 + ".bias", {D});
     L.d = {place(L.n1_g), place(L.n1_b), place(L.qkv_w), place(L.qkv_b), place(L.o_w), place(L.o_b), place(L.ls1),
            place(L.n2_g), place(L.n2_b), place(L.fc1_w), place(L.fc1_b), place(L.fc2_w), place(L.fc2_b), place(L.ls2)};
+    L.pre.qkv_w = engine::ConstMatrixView(L.d.qkv_w, 3 * D, D);
+    L.pre.qkv_b = L.d.qkv_b;
+    L.pre.o_w = engine::ConstMatrixView(L.d.o_w, D, D);
+    L.pre.o_b = L.d.o_b;
+    L.pre.ls1 = L.d.ls1;
+    L.pre.fc1_w = engine::ConstMatrixView(L.d.fc1_w, c.gated ? 2 * H : H, D);
+    L.pre.fc1_b = L.d.fc1_b;
+    L.pre.fc2_w = engine::ConstMatrixView(L.d.fc2_w, D, H);
+    L.pre.fc2_b = L.d.fc2_b;
+    L.pre.ls2 = L.d.ls2;
+    L.pre.gated = c.gated;
+    L.pre.act = c.mlp_act;
     layers_.push_back(std::move(L));
   }
   // The prefix rows every sequence starts with: CLS (+ its position, DINOv2)
@@ -644,6 +650,8 @@ void VisionEncoder::enqueue_layers(const float* px, int64_t B, int64_t h, int64_
   using engine::MatrixView;
   backend_.patch_embed(engine::ImageBatch{px, B, c.channels, h, w}, p, ConstMatrixView(d_patch_w_, D, c.channels * p * p),
                        d_patch_b_, im2col_, MatrixView(attn_, B * N, D));
+  const double patch_flops = 2.0 * static_cast<double>(B * N) * static_cast<double>(c.channels * p * p) *
+                             static_cast<double>(D);
   float* x = x_;
   for (int64_t b = 0; b < B; ++b) {
     float* row = x + b * T * D;
@@ -660,44 +668,37 @@ void VisionEncoder::enqueue_layers(const float* px, int64_t B, int64_t h, int64_
   ap.batch = B;
   ap.heads = c.heads;
   ap.scale = 1.0f / std::sqrt(static_cast<float>(hd));
-  // Each block: x += ls1 * Attn(LN1 x); x += ls2 * MLP(LN2 x). The residual
-  // add and the following norm (LN2, the next block's LN1, the final norm)
-  // are one fused pass.
+  // Each block: x += ls1 * Attn(LN1 x); x += ls2 * MLP(LN2 x) (blocks.hpp).
+  // The residual add and the following norm (LN2, the next block's LN1, the
+  // final norm) are one fused pass; each sublayer writes its output over its
+  // input norm (y = h).
+  detail::OpCounter ops(backend_);
+  const detail::BlockBuffers buf{hm, qkv, attn, hm, MatrixView(mlp_, M, c.gated ? 2 * H : H),
+                                 c.gated ? MatrixView(gate_, M, H) : MatrixView()};
+  engine::RopeParams rp;
+  detail::SelfAttentionSpec spec;
+  spec.params = ap;
+  if (rope != nullptr) {
+    // Queries and keys of the patch tokens (DINOv3) or of all tokens (V-JEPA 2).
+    rp.batch = B;
+    rp.first = P;
+    rp.heads = c.heads;
+    rp.cos = rope->dcos;
+    rp.sin = rope->dsin;
+    rp.rot_dims = rope->dims;
+    rp.pairing = c.family == VitFamily::kDinov3 ? engine::RopePairing::kHalf : engine::RopePairing::kInterleaved;
+    spec.rope = &rp;
+  }
   backend_.layernorm(xm, engine::Norm{layers_[0].d.n1_g, layers_[0].d.n1_b, eps}, hm);
   for (size_t li = 0; li < layers_.size(); ++li) {
-    const auto& L = layers_[li].d;
-    backend_.linear(hm, ConstMatrixView(L.qkv_w, 3 * D, D), L.qkv_b, qkv);
-    if (rope != nullptr) {
-      // Queries and keys of the patch tokens (DINOv3) or of all tokens (V-JEPA 2).
-      engine::RopeParams rp;
-      rp.batch = B;
-      rp.first = P;
-      rp.heads = c.heads;
-      rp.cos = rope->dcos;
-      rp.sin = rope->dsin;
-      rp.rot_dims = rope->dims;
-      rp.pairing = c.family == VitFamily::kDinov3 ? engine::RopePairing::kHalf : engine::RopePairing::kInterleaved;
-      backend_.rope(qkv.cols_from(0, D), rp);
-      backend_.rope(qkv.cols_from(D, D), rp);
-    }
-    backend_.attention(qkv.cols_from(0, D), qkv.cols_from(D, D), qkv.cols_from(2 * D, D), ap, attn);
-    backend_.linear(attn, ConstMatrixView(L.o_w, D, D), L.o_b, hm);
-    backend_.add_scaled_layernorm(xm, hm, L.ls1, engine::Norm{L.n2_g, L.n2_b, eps}, hm);
-    if (c.gated) {
-      const MatrixView fused(mlp_, M, 2 * H), gate(gate_, M, H);
-      backend_.linear(hm, ConstMatrixView(L.fc1_w, 2 * H, D), L.fc1_b, fused);
-      backend_.swiglu(fused, gate);
-      backend_.linear(gate, ConstMatrixView(L.fc2_w, D, H), L.fc2_b, hm);
-    } else {
-      const MatrixView hidden(mlp_, M, H);
-      backend_.linear(hm, ConstMatrixView(L.fc1_w, H, D), L.fc1_b, hidden, c.mlp_act);
-      backend_.linear(hidden, ConstMatrixView(L.fc2_w, D, H), L.fc2_b, hm);
-    }
+    const auto& L = layers_[li];
+    detail::self_attention_sublayer(ops, L.pre, spec, xm, buf, engine::Norm{L.d.n2_g, L.d.n2_b, eps});
     const bool last = li + 1 == layers_.size();
-    const float* g = last ? d_final_g_ : layers_[li + 1].d.n1_g;
-    const float* bb = last ? d_final_b_ : layers_[li + 1].d.n1_b;
-    backend_.add_scaled_layernorm(xm, hm, L.ls2, engine::Norm{g, bb, eps}, last ? MatrixView(out_, M, D) : hm);
+    const engine::Norm next{last ? d_final_g_ : layers_[li + 1].d.n1_g, last ? d_final_b_ : layers_[li + 1].d.n1_b,
+                            eps};
+    detail::mlp_sublayer(ops, L.pre, xm, buf, &next, last ? MatrixView(out_, M, D) : hm);
   }
+  last_flops_ = ops.flops + patch_flops;
 }
 
 VisionEncoder::Output VisionEncoder::run(const float* px, int64_t B, int64_t h, int64_t w) {
@@ -716,11 +717,28 @@ VisionEncoder::Output VisionEncoder::run(const float* px, int64_t B, int64_t h, 
     const float *px, *pos;
     const Rope* rope;
     int64_t B, h, w;
-  } region{this, px, pos, rope, B, h, w};
+    bool ran;
+  } region{this, px, pos, rope, B, h, w, false};
   const uint64_t shape[4] = {reinterpret_cast<uintptr_t>(px), static_cast<uint64_t>(B), static_cast<uint64_t>(h),
                              static_cast<uint64_t>(w)};
-  const Region* r = &region;  // captured alone: the std::function stores it without allocating
-  graphs_->run(hash64(shape, sizeof(shape)), [r] { r->self->enqueue_layers(r->px, r->B, r->h, r->w, r->pos, r->rope); });
+  Region* r = &region;  // captured alone: the std::function stores it without allocating
+  graphs_->run(hash64(shape, sizeof(shape)), [r] {
+    r->ran = true;
+    r->self->enqueue_layers(r->px, r->B, r->h, r->w, r->pos, r->rope);
+  });
+  // The flops enqueue_layers counted for this shape, again when the graph
+  // was only replayed.
+  const uint64_t flop_key = hash64(shape + 1, sizeof(shape) - sizeof(shape[0]));
+  auto it = region_flops_.find(flop_key);
+  if (region.ran) {
+    if (it == region_flops_.end()) {
+      region_flops_.emplace(flop_key, last_flops_);
+    } else {
+      it->second = last_flops_;
+    }
+  } else {
+    last_flops_ = it != region_flops_.end() ? it->second : 0.0;
+  }
 
   const float* result = out_;
   if (!backend_.host_memory()) {

@@ -278,6 +278,35 @@ class Backend {
                    MatrixView out);
 
  protected:
+  /// Attention and rotary operands unpacked as kernels take them: sequence
+  /// lengths from the views' rows, head_dim from their width.
+  struct AttentionCall {
+    const float* q;
+    const float* k;
+    const float* v;
+    float* out;
+    int64_t ldq, ldk, ldv, ldo, batch, tq, tk, heads, head_dim;
+    float scale;
+    AttentionMask mask;
+  };
+  static AttentionCall unpack(ConstMatrixView q, ConstMatrixView k, ConstMatrixView v, const AttentionParams& p,
+                              MatrixView out) noexcept {
+    return {q.data, k.data, v.data, out.data, q.ld, k.ld, v.ld, out.ld, p.batch, q.rows / p.batch, k.rows / p.batch,
+            p.heads, q.cols / p.heads, p.scale, p.mask};
+  }
+  struct RopeCall {
+    float* x;
+    int64_t ldx, batch, tokens, first, heads, head_dim;
+    const float* cos;
+    const float* sin;
+    int64_t rot_dims;
+    RopePairing pairing;
+  };
+  static RopeCall unpack(MatrixView x, const RopeParams& p) noexcept {
+    return {x.data, x.ld, p.batch, x.rows / p.batch, p.first, p.heads, x.cols / p.heads, p.cos, p.sin, p.rot_dims,
+            p.pairing};
+  }
+
   /// The implementations, called with checked operands (see the file
   /// comment) and a non-empty output.
   virtual void do_linear(ConstMatrixView x, ConstMatrixView w, const float* bias, MatrixView y, Activation act) = 0;

@@ -30,6 +30,7 @@
 #include <map>
 #include <memory>
 #include <string>
+#include <unordered_map>
 #include <utility>
 #include <vector>
 
@@ -144,6 +145,10 @@ class VisionEncoder {
   /// used, why (VitOptions::graphs off, a backend without graphs, a failed
   /// recording).
   const engine::GraphCache& graphs() const noexcept { return *graphs_; }
+  /// Floating-point operations of the last forward() (multiply-add = 2):
+  /// patch embedding, every linear layer and attention, as the shared
+  /// blocks execute them (the same whether the forward ran or replayed).
+  double last_run_flops() const noexcept { return last_flops_; }
 
  private:
   struct Layer;
@@ -190,6 +195,8 @@ class VisionEncoder {
   // host outputs
   engine::Tensor out_host_, patches_out_, cls_out_, reg_out_, pooled_out_;
   std::unique_ptr<engine::GraphCache> graphs_;
+  double last_flops_ = 0;
+  std::unordered_map<uint64_t, double> region_flops_;  // per (batch, h, w)
 };
 
 /// Writes a Hugging Face model folder (config.json + model.safetensors) of
