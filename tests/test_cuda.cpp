@@ -57,17 +57,6 @@ pp::engine::AttentionParams attn_params(int64_t batch, int64_t heads, float scal
 constexpr Activation kActivations[] = {Activation::kNone, Activation::kGeluExact, Activation::kGeluTanh,
                                        Activation::kRelu, Activation::kSilu, Activation::kMish};
 
-const char* act_name(Activation a) {
-  switch (a) {
-    case Activation::kNone: return "none";
-    case Activation::kGeluExact: return "gelu";
-    case Activation::kGeluTanh: return "gelu_tanh";
-    case Activation::kRelu: return "relu";
-    case Activation::kSilu: return "silu";
-    case Activation::kMish: return "mish";
-  }
-  return "?";
-}
 
 const char* kind_name(Kind k) {
   switch (k) {
@@ -224,7 +213,7 @@ TEST(CudaLinear, Fp32MatchesCpuForEveryActivationAndStride) {
   for (const auto& c : cases) {
     for (Activation a : kActivations) {
       auto [ref, got] = run_linear(p, c, a, seed += 10);
-      EXPECT_TRUE(close(ref, got, kFp32Tol)) << "M " << c.M << " K " << c.K << " N " << c.N << " " << act_name(a);
+      EXPECT_TRUE(close(ref, got, kFp32Tol)) << "M " << c.M << " K " << c.K << " N " << c.N << " " << pp::engine::to_string(a);
     }
   }
 }
@@ -246,7 +235,7 @@ TEST(CudaLinear, Tf32Fp16Bf16WithinRelativeToleranceAndWeightsCachedOnce) {
       for (Activation a : {Activation::kNone, Activation::kGeluExact}) {
         auto [ref, got] = run_linear(p, c, a, seed += 10);
         EXPECT_TRUE(close(ref, got, pr.tol, 0.0))
-            << pp::engine::to_string(pr.p) << " M " << c.M << " K " << c.K << " N " << c.N << " " << act_name(a);
+            << pp::engine::to_string(pr.p) << " M " << c.M << " K " << c.K << " N " << c.N << " " << pp::engine::to_string(a);
       }
     }
     // The same weight pointer reuses its converted copy: identical results;
@@ -341,7 +330,7 @@ TEST(CudaElementwise, AddRowsCopyActivateSwigluAddScaled) {
     DeviceBuffer dx = p.put(x);
     p.cpu->activate(x.data(), static_cast<int64_t>(x.size()), a);
     p.gpu->activate(dx.data(), dx.size(), a);
-    EXPECT_TRUE(close(x, p.get(dx), kFp32Tol)) << "activate " << act_name(a);
+    EXPECT_TRUE(close(x, p.get(dx), kFp32Tol)) << "activate " << pp::engine::to_string(a);
   }
   // swiglu on a fused [gate | up] projection.
   struct S {

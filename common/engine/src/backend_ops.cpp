@@ -61,6 +61,38 @@ void check_norm(const char* op, const Norm& n) {
 
 }  // namespace
 
+const char* to_string(Activation a) noexcept {
+  switch (a) {
+    case Activation::kNone: return "none";
+    case Activation::kGeluExact: return "gelu";
+    case Activation::kGeluTanh: return "gelu_pytorch_tanh";
+    case Activation::kRelu: return "relu";
+    case Activation::kSilu: return "silu";
+    case Activation::kMish: return "mish";
+  }
+  return "?";
+}
+
+bool parse_activation(std::string_view name, Activation& out) noexcept {
+  struct Entry {
+    std::string_view name;
+    Activation a;
+  };
+  static constexpr Entry kNames[] = {
+      {"gelu", Activation::kGeluExact}, {"gelu_pytorch_tanh", Activation::kGeluTanh},
+      {"gelu_new", Activation::kGeluTanh}, {"gelu_fast", Activation::kGeluTanh},
+      {"relu", Activation::kRelu},       {"silu", Activation::kSilu},
+      {"swish", Activation::kSilu},      {"mish", Activation::kMish},
+      {"none", Activation::kNone}};
+  for (const Entry& e : kNames) {
+    if (e.name == name) {
+      out = e.a;
+      return true;
+    }
+  }
+  return false;
+}
+
 ByteBuffer Backend::allocate_bytes(int64_t n) {
   if (n < 0) fail("allocate_bytes", "negative size " + std::to_string(n));
   const Buffer f = allocate((n + 3) / 4);

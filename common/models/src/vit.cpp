@@ -31,10 +31,8 @@ namespace {
 // HF ACT2FN names we implement.
 Activation parse_activation(const engine::JsonConfig& j, const std::string& key, const std::string& fallback) {
   const std::string a = j.get_string(key, fallback);
-  if (a == "gelu") return Activation::kGeluExact;
-  if (a == "gelu_pytorch_tanh" || a == "gelu_new" || a == "gelu_fast") return Activation::kGeluTanh;
-  if (a == "silu" || a == "swish") return Activation::kSilu;
-  if (a == "relu") return Activation::kRelu;
+  Activation act = Activation::kNone;
+  if (engine::parse_activation(a, act) && act != Activation::kNone && act != Activation::kMish) return act;
   throw Error(j.path() + ": key '" + key +
               "': expected \"gelu\", \"gelu_pytorch_tanh\", \"gelu_new\", \"silu\" or \"relu\", got \"" + a + "\"");
 }

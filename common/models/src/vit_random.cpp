@@ -90,15 +90,6 @@ VitConfig vjepa2_large_config() {
 
 namespace {
 
-const char* act_name(engine::Activation a) {
-  switch (a) {
-    case engine::Activation::kGeluTanh: return "gelu_pytorch_tanh";
-    case engine::Activation::kSilu: return "silu";
-    case engine::Activation::kRelu: return "relu";
-    default: return "gelu";
-  }
-}
-
 std::string config_json(const VitConfig& c) {
   std::ostringstream f;
   const int64_t D = c.hidden;
@@ -123,7 +114,7 @@ std::string config_json(const VitConfig& c) {
         << ",\n  \"num_hidden_layers\": " << c.layers << ",\n  \"num_attention_heads\": " << c.heads
         << ",\n  \"patch_size\": " << c.patch << ",\n  \"image_size\": " << c.image_size
         << ",\n  \"num_channels\": " << c.channels << ",\n  \"layer_norm_eps\": " << c.eps
-        << ",\n  \"hidden_act\": \"" << act_name(c.mlp_act) << "\",\n  \"rope_theta\": " << c.rope_theta
+        << ",\n  \"hidden_act\": \"" << engine::to_string(c.mlp_act) << "\",\n  \"rope_theta\": " << c.rope_theta
         << ",\n  \"num_register_tokens\": " << c.registers << ",\n  \"use_gated_mlp\": " << (c.gated ? "true" : "false")
         << ",\n  \"query_bias\": " << (c.q_bias ? "true" : "false") << ",\n  \"key_bias\": "
         << (c.k_bias ? "true" : "false") << ",\n  \"value_bias\": " << (c.v_bias ? "true" : "false")
@@ -136,7 +127,7 @@ std::string config_json(const VitConfig& c) {
         << ",\n    \"intermediate_size\": " << c.mlp_hidden << ",\n    \"num_hidden_layers\": " << c.layers
         << ",\n    \"num_attention_heads\": " << c.heads << ",\n    \"patch_size\": " << c.patch
         << ",\n    \"image_size\": " << c.image_size << ",\n    \"num_channels\": " << c.channels
-        << ",\n    \"layer_norm_eps\": " << c.eps << ",\n    \"hidden_act\": \"" << act_name(c.mlp_act)
+        << ",\n    \"layer_norm_eps\": " << c.eps << ",\n    \"hidden_act\": \"" << engine::to_string(c.mlp_act)
         << "\",\n    \"vision_use_head\": false\n  }";
       break;
     case VitFamily::kVjepa2:
@@ -147,7 +138,7 @@ std::string config_json(const VitConfig& c) {
         << ",\n  \"patch_size\": " << c.patch << ",\n  \"crop_size\": " << c.image_size
         << ",\n  \"tubelet_size\": " << c.tubelet << ",\n  \"frames_per_clip\": " << c.frames_per_clip
         << ",\n  \"in_chans\": " << c.channels << ",\n  \"layer_norm_eps\": " << c.eps
-        << ",\n  \"hidden_act\": \"" << act_name(c.mlp_act) << "\",\n  \"qkv_bias\": " << t;
+        << ",\n  \"hidden_act\": \"" << engine::to_string(c.mlp_act) << "\",\n  \"qkv_bias\": " << t;
       break;
   }
   f << ",\n  \"pp_random_weights\": true\n}\n";

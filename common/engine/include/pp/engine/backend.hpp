@@ -28,6 +28,7 @@
 #include <functional>
 #include <memory>
 #include <string>
+#include <string_view>
 #include <utility>
 
 #include "pp/engine/views.hpp"
@@ -35,6 +36,13 @@
 namespace pp::engine {
 
 enum class Activation { kNone, kGeluExact, kGeluTanh, kRelu, kSilu, kMish };
+
+/// An activation's name as Hugging Face's ACT2FN spells it: "gelu",
+/// "gelu_pytorch_tanh", "relu", "silu", "mish" ("none" for kNone).
+const char* to_string(Activation a) noexcept;
+/// The activation an ACT2FN name or alias stands for ("gelu_new" and
+/// "gelu_fast" are the tanh GELU, "swish" is SiLU); false when unknown.
+bool parse_activation(std::string_view name, Activation& out) noexcept;
 
 /// Which dimension of a head a rotary embedding rotates dimension d with.
 enum class RopePairing {
