@@ -21,6 +21,7 @@
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
+#include "pp/camera_encoder/batcher.hpp"
 #include "pp/camera_encoder/camera.hpp"
 #include "pp/engine/cuda_backend.hpp"
 #include "pp/engine/safetensors.hpp"
@@ -767,4 +768,52 @@ status_period_s: 0.3
   EXPECT_EQ(svc.exit_code(), 0) << log_text();
   std::filesystem::remove_all(dir);
 }
+
+// The batch window of one tick (pp/camera_encoder/batcher.hpp): open until
+// every cell has been heard from, the tick's deadline, or max_wait after
+// the first cell joined; a dropped set ends the wait for its cell but does
+// not join; cells never heard from are what is left silent.
+TEST(BatchWindow, ClosesOnEveryCellTheDeadlineOrMaxWaitAfterTheFirstJoin) {
+  using pp::camera_encoder::BatchWindow;
+  BatchWindow w(3, 5);  // 3 cells, max_wait 5 ns
+  w.start(100);
+  EXPECT_TRUE(w.open(0));
+  EXPECT_FALSE(w.open(100)) << "the tick's deadline";
+  EXPECT_EQ(w.deadline(), 100);
+  w.join(1, 10);
+  EXPECT_EQ(w.deadline(), 15) << "max_wait after the first join";
+  w.join(2, 12);
+  EXPECT_EQ(w.deadline(), 15) << "a later join does not extend it";
+  EXPECT_TRUE(w.open(14));
+  EXPECT_FALSE(w.open(15));
+  EXPECT_TRUE(w.waiting(0));
+  EXPECT_EQ(w.silent(), 1u);
+  EXPECT_TRUE(w.joined(1) && w.joined(2) && !w.joined(0));
+  // Joining or dropping again is no change.
+  w.join(1, 13);
+  w.drop(2);
+  EXPECT_TRUE(w.joined(2));
+  EXPECT_EQ(w.silent(), 1u);
+
+  // Every cell heard from closes it at once; a dropped set is not in it.
+  w.start(200);
+  EXPECT_EQ(w.silent(), 3u) << "a new tick forgets the last";
+  EXPECT_FALSE(w.joined(1));
+  w.drop(0);
+  EXPECT_EQ(w.deadline(), 200) << "a drop does not start the max_wait clock";
+  w.join(1, 150);
+  w.join(2, 151);
+  EXPECT_FALSE(w.open(152));
+  EXPECT_EQ(w.silent(), 0u);
+  EXPECT_FALSE(w.joined(0));
+  EXPECT_FALSE(w.waiting(0));
+
+  // max_wait 0: the first join closes the window for the others.
+  BatchWindow now(2, 0);
+  now.start(50);
+  now.join(0, 7);
+  EXPECT_FALSE(now.open(7));
+  EXPECT_EQ(now.silent(), 1u);
+}
+
 }  // namespace

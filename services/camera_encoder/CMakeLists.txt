@@ -11,7 +11,8 @@ foreach(_m core imgproc imgcodecs videoio)
 endforeach()
 
 # The service as a library (tests link it) and a thin main.
-add_library(pp_camera_encoder STATIC src/camera.cpp src/opencv_cameras.cpp src/service.cpp src/model_roots.cpp)
+add_library(pp_camera_encoder STATIC src/camera.cpp src/opencv_cameras.cpp src/service.cpp src/model_roots.cpp
+  src/batcher.cpp)
 
 add_library(pp::camera_encoder ALIAS pp_camera_encoder)
 target_include_directories(pp_camera_encoder PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)

@@ -13,6 +13,7 @@
 #include <system_error>
 #include <thread>
 
+#include "pp/camera_encoder/batcher.hpp"
 #include "pp/camera_encoder/camera.hpp"
 #include "pp/camera_encoder/model_roots.hpp"
 #include "pp/dds/endpoint.hpp"
@@ -59,43 +60,34 @@ struct LoadedEncoder {
 
 namespace {
 
-// Loads `enc` for the configured cameras and warms it with one forward
-// pass. Throws pp::Error / ConfigError naming what is wrong.
-std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, const config::CameraEncoderConfig& cfg,
-                                            pp_msg_TensorDtype dtype, const std::function<bool()>& keep_going = {},
-                                            const std::function<void()>& on_warming = {}) {
-  auto e = std::make_unique<LoadedEncoder>();
-  const int64_t t_load = mono_ns();
+// The settings a load uses: the spec, less (on a hot swap to another
+// family) the configured preprocessing and position settings, which were
+// written for the configured model; the new folder's own apply instead. A
+// folder that cannot be read fails the load later.
+config::EncoderSpec load_settings(const config::EncoderSpec& spec, const config::CameraEncoderConfig& cfg) {
   config::EncoderSpec enc = spec;
-  if (enc.model_dir() != cfg.encoder().model_dir()) {
-    // A hot swap. To another family, the configured preprocessing and
-    // position settings (written for the configured model) are dropped for
-    // the new folder's own. A folder that cannot be read fails the load below.
-    std::optional<models::VitFamily> now, configured;
-    try {
-      now = models::VitConfig::load(enc.model_dir()).family;
-      configured = models::VitConfig::load(cfg.encoder().model_dir()).family;
-    } catch (const Error& err) {
-      if (now) spdlog::warn("swap to {}: configured model unreadable ({}); keeping its settings", enc.model_dir(), err.what());
-    }
-    if (now && configured && *now != *configured) {
-      spdlog::info("swap to {} ({} after {}): using its own preprocessing and position settings, not the configured "
-                   "ones",
-                   enc.model_dir(), models::to_string(*now), models::to_string(*configured));
-      enc.clear_preprocessing();
-      enc.clear_pos_embed_interpolation();
-      enc.clear_rope_grid();
-    }
+  if (enc.model_dir() == cfg.encoder().model_dir()) return enc;
+  std::optional<models::VitFamily> now, configured;
+  try {
+    now = models::VitConfig::load(enc.model_dir()).family;
+    configured = models::VitConfig::load(cfg.encoder().model_dir()).family;
+  } catch (const Error& err) {
+    if (now) spdlog::warn("swap to {}: configured model unreadable ({}); keeping its settings", enc.model_dir(), err.what());
   }
-  e->encoder_id = models::encoder_id_of(enc.model_dir());
-  if (e->encoder_id.empty() || e->encoder_id.size() > pp_msg_MAX_ID_LEN) {
-    throw ConfigError("encoder.model_dir: the folder name is the encoder id and must be 1..63 characters, got \"" +
-                      e->encoder_id + "\" (" + enc.model_dir() + ")");
+  if (now && configured && *now != *configured) {
+    spdlog::info("swap to {} ({} after {}): using its own preprocessing and position settings, not the configured "
+                 "ones",
+                 enc.model_dir(), models::to_string(*now), models::to_string(*configured));
+    enc.clear_preprocessing();
+    enc.clear_pos_embed_interpolation();
+    enc.clear_rope_grid();
   }
-  e->backend = engine::make_backend(enc.backend(), static_cast<int>(enc.device()), static_cast<int>(enc.threads()),
-                                    enc.precision(), "encoder.");
-  // Preprocessing: the model folder's preprocessor_config.json, else the
-  // configured `preprocessing`, else the family's defaults.
+  return enc;
+}
+
+// Preprocessing: the model folder's preprocessor_config.json, else the
+// configured `preprocessing`, else the family's defaults.
+vision::PreprocessConfig preprocess_config(const config::EncoderSpec& enc) {
   const std::string pp_json = enc.model_dir() + "/preprocessor_config.json";
   const std::string video_json = enc.model_dir() + "/video_preprocessor_config.json";
   vision::PreprocessConfig pc;
@@ -133,9 +125,13 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, con
       pc.std[k] = pr.std(k);
     }
   }
-  e->preprocess = std::make_unique<vision::Preprocessor>(pc);
-  // Every view of every cell is one image of the batch: all must give the
-  // same input size.
+  return pc;
+}
+
+// Every view of every cell is one image of the batch: all must give the
+// same input size. Returns it (height, width) and the number of views.
+std::pair<std::pair<int64_t, int64_t>, int64_t> batch_input(const vision::PreprocessConfig& pc,
+                                                             const config::CameraEncoderConfig& cfg) {
   const config::CameraSource& cam0 = cfg.cells(0).cameras(0);
   const auto out0 = pc.output_size(cam0.height(), cam0.width());
   int64_t views = 0;
@@ -157,8 +153,80 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, con
       }
     }
   }
-  e->image_h = out0.first;
-  e->image_w = out0.second;
+  return {out0, views};
+}
+
+// Buffers for the worst case (all `views`), once: on a CUDA backend with
+// preprocess_on_device the device preprocessor (its tables of every camera
+// size built now, not at the first frame), else host pixels (page-locked on
+// a device backend).
+void allocate_inputs(LoadedEncoder& e, const vision::PreprocessConfig& pc, const config::EncoderSpec& enc,
+                     const config::CameraEncoderConfig& cfg, size_t V) {
+  const size_t n_pixels = V * 3 * static_cast<size_t>(e.image_h * e.image_w);
+  e.images.reserve(V);
+  if (!e.backend->host_memory() && enc.preprocess_on_device()) {
+    // Tables of every camera size built and uploaded now, not at the first frame.
+    auto* cuda = dynamic_cast<engine::CudaBackend*>(e.backend.get());
+    if (cuda == nullptr) throw ConfigError("encoder.preprocess_on_device: needs the cuda backend");
+    e.device_preprocess = std::make_unique<vision::DevicePreprocessor>(pc, *cuda);
+    // With as many images as views of that size, so the staging buffers
+    // have their final size too.
+    std::map<std::pair<int64_t, int64_t>, int64_t> sizes;
+    for (const auto& cell : cfg.cells())
+      for (const auto& cam : cell.cameras()) ++sizes[{cam.height(), cam.width()}];
+    for (const auto& [hw, n] : sizes) {
+      const std::vector<uint8_t> blank(static_cast<size_t>(hw.first * hw.second * 3), 0);
+      const std::vector<const uint8_t*> images(static_cast<size_t>(n), blank.data());
+      e.device_preprocess->run(images.data(), n, hw.first, hw.second, vision::ChannelOrder::kRGB,
+                                e.model->input_buffer());
+      e.backend->synchronize();
+    }
+  } else if (e.backend->host_memory()) {
+    e.host_pixels.assign(n_pixels, 0.0f);
+    e.pixels = e.host_pixels.data();
+  } else {
+    e.pinned_pixels = engine::PinnedBuffer(static_cast<int64_t>(n_pixels));
+    e.pixels = e.pinned_pixels.data();
+    std::fill(e.pixels, e.pixels + n_pixels, 0.0f);
+  }
+}
+
+// Warm-up: the full batch (page faults, scratch). On a device backend every
+// batch size a subset of ready cells can give, twice: the second pass
+// records its graph, so no frame waits for a recording.
+void warm_up(LoadedEncoder& e, size_t V) {
+  const int64_t b0 = e.backend->host_memory() ? static_cast<int64_t>(V) : 1;
+  for (int64_t b = b0; b <= static_cast<int64_t>(V); ++b) {
+    for (int pass = 0; pass < (e.backend->host_memory() ? 1 : 2); ++pass) {
+      if (e.device_preprocess) {
+        e.model->forward_input(b, e.image_h, e.image_w);
+      } else {
+        e.model->forward(e.pixels, b, e.image_h, e.image_w);
+      }
+    }
+  }
+}
+
+// Loads `enc` for the configured cameras and warms it with one forward
+// pass. Throws pp::Error / ConfigError naming what is wrong.
+std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, const config::CameraEncoderConfig& cfg,
+                                            pp_msg_TensorDtype dtype, const std::function<bool()>& keep_going = {},
+                                            const std::function<void()>& on_warming = {}) {
+  auto e = std::make_unique<LoadedEncoder>();
+  const int64_t t_load = mono_ns();
+  const config::EncoderSpec enc = load_settings(spec, cfg);
+  e->encoder_id = models::encoder_id_of(enc.model_dir());
+  if (e->encoder_id.empty() || e->encoder_id.size() > pp_msg_MAX_ID_LEN) {
+    throw ConfigError("encoder.model_dir: the folder name is the encoder id and must be 1..63 characters, got \"" +
+                      e->encoder_id + "\" (" + enc.model_dir() + ")");
+  }
+  e->backend = engine::make_backend(enc.backend(), static_cast<int>(enc.device()), static_cast<int>(enc.threads()),
+                                    enc.precision(), "encoder.");
+  const vision::PreprocessConfig pc = preprocess_config(enc);
+  e->preprocess = std::make_unique<vision::Preprocessor>(pc);
+  const auto [input, views] = batch_input(pc, cfg);
+  e->image_h = input.first;
+  e->image_w = input.second;
 
   models::VitOptions mo;
   mo.interpolation = enc.pos_embed_interpolation() == config::EncoderSpec::OFFSET ? models::PosEmbedInterpolation::kOffset
@@ -169,58 +237,17 @@ std::unique_ptr<LoadedEncoder> load_encoder(const config::EncoderSpec& spec, con
   mo.image_h = e->image_h;
   mo.image_w = e->image_w;
   e->model = std::make_unique<models::VisionEncoder>(enc.model_dir(), mo, *e->backend);
-  {
-    // Encoder identity = weights + interpolation (model) + preprocessing.
-    e->fingerprint = models::served_fingerprint(e->model->fingerprint(), e->preprocess->fingerprint());
-  }
+  // Encoder identity = weights + interpolation (model) + preprocessing.
+  e->fingerprint = models::served_fingerprint(e->model->fingerprint(), e->preprocess->fingerprint());
   e->model_dir = enc.model_dir();
   e->dtype = dtype;
-  // Buffers for the worst case (all views), once.
   const size_t V = static_cast<size_t>(views);
-  const size_t n_pixels = V * 3 * static_cast<size_t>(e->image_h * e->image_w);
-  e->images.reserve(V);
-  if (!e->backend->host_memory() && enc.preprocess_on_device()) {
-    // Tables of every camera size built and uploaded now, not at the first frame.
-    auto* cuda = dynamic_cast<engine::CudaBackend*>(e->backend.get());
-    if (cuda == nullptr) throw ConfigError("encoder.preprocess_on_device: needs the cuda backend");
-    e->device_preprocess = std::make_unique<vision::DevicePreprocessor>(pc, *cuda);
-    // With as many images as views of that size, so the staging buffers
-    // have their final size too.
-    std::map<std::pair<int64_t, int64_t>, int64_t> sizes;
-    for (const auto& cell : cfg.cells())
-      for (const auto& cam : cell.cameras()) ++sizes[{cam.height(), cam.width()}];
-    for (const auto& [hw, n] : sizes) {
-      const std::vector<uint8_t> blank(static_cast<size_t>(hw.first * hw.second * 3), 0);
-      const std::vector<const uint8_t*> images(static_cast<size_t>(n), blank.data());
-      e->device_preprocess->run(images.data(), n, hw.first, hw.second, vision::ChannelOrder::kRGB,
-                                e->model->input_buffer());
-      e->backend->synchronize();
-    }
-  } else if (e->backend->host_memory()) {
-    e->host_pixels.assign(n_pixels, 0.0f);
-    e->pixels = e->host_pixels.data();
-  } else {
-    e->pinned_pixels = engine::PinnedBuffer(static_cast<int64_t>(n_pixels));
-    e->pixels = e->pinned_pixels.data();
-    std::fill(e->pixels, e->pixels + n_pixels, 0.0f);
-  }
+  allocate_inputs(*e, pc, enc, cfg, V);
   e->load_ns = mono_ns() - t_load;
   if (keep_going && !keep_going()) throw Error("cancelled");
   if (on_warming) on_warming();
-  // Warm-up: the full batch (page faults, scratch). On a device backend
-  // every batch size a subset of ready cells can give, twice: the second
-  // pass records its graph, so no frame waits for a recording.
   const int64_t t_warm = mono_ns();
-  const int64_t b0 = e->backend->host_memory() ? static_cast<int64_t>(V) : 1;
-  for (int64_t b = b0; b <= static_cast<int64_t>(V); ++b) {
-    for (int pass = 0; pass < (e->backend->host_memory() ? 1 : 2); ++pass) {
-      if (e->device_preprocess) {
-        e->model->forward_input(b, e->image_h, e->image_w);
-      } else {
-        e->model->forward(e->pixels, b, e->image_h, e->image_w);
-      }
-    }
-  }
+  warm_up(*e, V);
   e->warm_ns = mono_ns() - t_warm;
   const int64_t D = e->model->config().hidden;
   spdlog::info("loaded {} ({}, {} layers, D={}, {} prefix tokens) from {} in {:.0f} ms, warmed in {:.0f} ms, fingerprint {:016x}",
@@ -245,7 +272,6 @@ struct CellState {
   std::vector<char> view_ids;  // pp_msg_Id per view
   std::vector<uint8_t> payload, cls, pooled;
   uint64_t frame_seq = 0, published = 0, ticks_without_views = 0;
-  bool ready = false, done = false;  // this tick: a usable view set / nothing more to wait for
 };
 
 struct EncoderService::Impl {
@@ -303,6 +329,13 @@ struct EncoderService::Impl {
   void maybe_switch();
   // Why `cell`'s newest view set cannot be encoded by `e` (empty: it can).
   std::string check_frames(const CellState& cell, const LoadedEncoder& e) const;
+  // One tick of run(): the views of every cell that has a fresh, usable set
+  // by the window's close (BatchWindow), preprocessed, encoded as one batch
+  // and published per cell; then, when due, the ServiceStatus report.
+  void collect(BatchWindow& window, LoadedEncoder& e, log::RateLimiter& warn_limit);
+  void preprocess(const BatchWindow& window, LoadedEncoder& e);
+  void encode_and_publish(const BatchWindow& window, LoadedEncoder& e, size_t views, log::RateLimiter& warn_limit);
+  void report_status(int64_t status_period);
   void publish(CellState& cell, const LoadedEncoder& e, const models::VisionEncoder::Output& out, size_t first_view,
                int64_t enc_start_wall, int64_t enc_end_wall, log::RateLimiter& warn_limit);
 };
@@ -642,21 +675,144 @@ void EncoderService::Impl::publish(CellState& cell, const LoadedEncoder& e, cons
   }
 }
 
+void EncoderService::Impl::collect(BatchWindow& window, LoadedEncoder& e, log::RateLimiter& warn_limit) {
+  while (!stop && window.open(mono_ns())) {
+    const uint64_t frames_seen = frames_signal.count();  // before looking: a frame arriving meanwhile wakes the wait
+    for (size_t i = 0; i < cells.size(); ++i) {
+      CellState& c = *cells[i];
+      if (!window.waiting(i) || !c.capture->latest(c.frames, c.last_seq, c.max_skew_ns)) continue;
+      for (size_t v = 0; v < c.views; ++v) c.last_seq[v] = c.frames[v].seq;
+      // A frame that cannot be used (wrong size or channel count, a camera
+      // that changed its resolution) is dropped and counted; the service
+      // keeps publishing what it can and reports why in ServiceStatus.
+      const std::string bad = check_frames(c, e);
+      if (!bad.empty()) {
+        window.drop(i);
+        ++bad_frames;
+        last_problem = bad;
+        if (warn_limit.admit(mono_ns())) spdlog::warn("dropping frame set: {} ({} so far)", bad, bad_frames);
+        continue;
+      }
+      window.join(i, mono_ns());
+    }
+    if (window.silent() == 0) break;
+    frames_signal.wait_past(frames_seen, window.deadline());  // the next frame of any camera, or the deadline
+  }
+}
+
+void EncoderService::Impl::preprocess(const BatchWindow& window, LoadedEncoder& e) {
+  const size_t plane = static_cast<size_t>(3 * e.image_h * e.image_w);
+  size_t b = 0;
+  for (size_t i = 0; i < cells.size(); ++i) {
+    if (!window.joined(i)) continue;
+    CellState& c = *cells[i];
+    for (size_t v = 0; v < c.views; ++v, ++b) {
+      const Frame& f = c.frames[v];
+      if (!e.device_preprocess) e.preprocess->run(f.pixels.data(), f.height, f.width, f.order, e.pixels + b * plane);
+      c.capture_ns[v] = f.capture_ns;
+    }
+  }
+  if (!e.device_preprocess) return;
+  // On the GPU, into the model's input: one call per run of views of the
+  // same size and channel order (the kernels follow on the stream the
+  // forward pass runs on).
+  e.images.clear();
+  const Frame* run0 = nullptr;
+  size_t first = 0;
+  auto flush = [&] {
+    if (e.images.empty()) return;
+    e.device_preprocess->run(e.images.data(), static_cast<int64_t>(e.images.size()), run0->height, run0->width,
+                             run0->order, e.model->input_buffer() + first * plane);
+    first += e.images.size();
+    e.images.clear();
+  };
+  for (size_t i = 0; i < cells.size(); ++i) {
+    if (!window.joined(i)) continue;
+    for (const Frame& f : cells[i]->frames) {
+      if (run0 != nullptr && (f.height != run0->height || f.width != run0->width || f.order != run0->order)) flush();
+      if (e.images.empty()) run0 = &f;
+      e.images.push_back(f.pixels.data());
+    }
+  }
+  flush();
+}
+
+void EncoderService::Impl::encode_and_publish(const BatchWindow& window, LoadedEncoder& e, size_t views,
+                                              log::RateLimiter& warn_limit) {
+  const int64_t t_pre = mono_ns();
+  preprocess(window, e);
+  const int64_t t_enc = mono_ns();
+  const int64_t enc_start_wall = wall_ns();
+  const auto B = static_cast<int64_t>(views);
+  const auto out = e.device_preprocess ? e.model->forward_input(B, e.image_h, e.image_w)
+                                       : e.model->forward(e.pixels, B, e.image_h, e.image_w);
+  const int64_t enc_end_wall = wall_ns();
+  lat_preprocess.record(t_enc - t_pre);
+  lat_encode.record(mono_ns() - t_enc);
+  ++batches;
+  views_encoded += views;
+  largest_batch = std::max<uint64_t>(largest_batch, views);
+  size_t all_views = 0;
+  for (const auto& c : cells) all_views += c->views;
+  if (views < all_views) ++partial_batches;
+  size_t first = 0;
+  for (size_t i = 0; i < cells.size(); ++i) {
+    if (!window.joined(i)) continue;
+    publish(*cells[i], e, out, first, enc_start_wall, enc_end_wall, warn_limit);
+    first += cells[i]->views;
+  }
+}
+
+void EncoderService::Impl::report_status(int64_t status_period) {
+  auto& r = report;
+  r.rate("features_out", rate_out.take(mono_ns()).hz);
+  r.latency("preprocess", lat_preprocess);
+  r.latency("encode", lat_encode);
+  r.latency("capture_to_publish", lat_capture_to_publish);
+  r.counter("features_published", published);
+  r.counter("write_failures", write_failures);
+  r.counter("ticks_without_fresh_views", skew_waits);
+  r.counter("frame_sets_dropped", bad_frames);
+  r.counter("encode_batches", batches);
+  r.counter("views_encoded", views_encoded);
+  r.counter("largest_batch_views", largest_batch);
+  r.counter("batches_without_every_cell", partial_batches);
+  std::string problem = last_problem;
+  last_problem.clear();  // reported once per window
+  for (auto& c : cells) {
+    if (cells.size() > 1) {
+      r.counter(c->cell_id + "_features_published", c->published);
+      r.counter(c->cell_id + "_ticks_without_fresh_views", c->ticks_without_views);
+    }
+    for (size_t v = 0; v < c->views; ++v) {
+      auto vc = c->capture->counters(v);
+      r.counter(c->capture->view_id(v) + "_frames", vc.frames);
+      r.counter(c->capture->view_id(v) + "_errors", vc.errors);
+      if (vc.ended || vc.errors) problem = "camera " + c->capture->view_id(v) + ": " + vc.last_error;
+    }
+  }
+  r.counter("encoder_swaps", swaps);
+  r.counter("encoder_swap_failures", swap_failures);
+  r.publish(*status_writer, problem.empty() ? pp_msg_SERVICE_STATE_RUNNING : pp_msg_SERVICE_STATE_DEGRADED, problem,
+            status_period);
+  publish_encoder_status();
+}
+
 int EncoderService::run() {
   Impl& m = *impl_;
   const auto& cfg = m.cfg;
   const int64_t period = static_cast<int64_t>(1e9 / cfg.rate_hz());
   const int64_t status_period = static_cast<int64_t>(cfg.status_period_s() * 1e9);
-  const int64_t batch_wait = static_cast<int64_t>(cfg.max_batch_wait_ms() * 1e6);
-  const bool several = m.cells.size() > 1;
   size_t total_views = 0;
   for (const auto& c : m.cells) total_views += c->views;
   log::RateLimiter warn_limit(5 * kNsPerS);
+  BatchWindow window(m.cells.size(), static_cast<int64_t>(cfg.max_batch_wait_ms() * 1e6));
   int64_t next = mono_ns();
   int64_t next_status = next + status_period;
   spdlog::info("publishing {} views of {} cell{} at {:.1f} Hz as {} ({}x{} input), fingerprint {:016x}", total_views,
-               m.cells.size(), several ? "s" : "", cfg.rate_hz(), m.enc->dtype == pp_msg_TENSOR_DTYPE_F16 ? "f16" : "f32",
-               m.enc->image_h, m.enc->image_w, m.enc->fingerprint);
+               m.cells.size(), m.cells.size() > 1 ? "s" : "", cfg.rate_hz(),
+               m.enc->dtype == pp_msg_TENSOR_DTYPE_F16 ? "f16" : "f32", m.enc->image_h, m.enc->image_w,
+               m.enc->fingerprint);
   m.publish_encoder_status();
 
   while (!m.stop) {
@@ -671,133 +827,21 @@ int EncoderService::run() {
     m.command_reader->take_each([&](const pp_msg_EncoderCommand& c, const dds_sample_info_t&) { m.on_command(c); });
     m.maybe_switch();
     LoadedEncoder& e = *m.enc;
-    for (auto& c : m.cells) c->ready = c->done = false;
-    int64_t batch_deadline = next;
-    size_t pending = m.cells.size();
-    while (!m.stop && pending > 0 && mono_ns() < batch_deadline) {
-      const uint64_t frames_seen = m.frames_signal.count();  // before looking: a frame arriving meanwhile wakes the wait
-      for (auto& cp : m.cells) {
-        CellState& c = *cp;
-        if (c.done || !c.capture->latest(c.frames, c.last_seq, c.max_skew_ns)) continue;
-        c.done = true;
-        --pending;
-        for (size_t v = 0; v < c.views; ++v) c.last_seq[v] = c.frames[v].seq;
-        // A frame that cannot be used (wrong size or channel count, a
-        // camera that changed its resolution) is dropped and counted; the
-        // service keeps publishing what it can and reports why in
-        // ServiceStatus.
-        const std::string bad = m.check_frames(c, e);
-        if (!bad.empty()) {
-          ++m.bad_frames;
-          m.last_problem = bad;
-          if (warn_limit.admit(mono_ns())) spdlog::warn("dropping frame set: {} ({} so far)", bad, m.bad_frames);
-          continue;
-        }
-        c.ready = true;
-        batch_deadline = std::min(batch_deadline, mono_ns() + batch_wait);
-      }
-      if (pending == 0) break;
-      m.frames_signal.wait_past(frames_seen, batch_deadline);  // the next frame of any camera, or the deadline
-    }
-    size_t B = 0;
-    for (auto& c : m.cells) {
-      if (c->ready) {
-        B += c->views;
-      } else if (!c->done) {
-        ++c->ticks_without_views;
+    window.start(next);
+    m.collect(window, e, warn_limit);
+    size_t views = 0;
+    for (size_t i = 0; i < m.cells.size(); ++i) {
+      if (window.joined(i)) {
+        views += m.cells[i]->views;
+      } else if (window.waiting(i)) {
+        ++m.cells[i]->ticks_without_views;
         ++m.skew_waits;
       }
     }
-    if (B > 0) {
-      // Every ready cell's views, one batch: preprocess, encode, publish per cell.
-      const int64_t t_pre = mono_ns();
-      const size_t plane = static_cast<size_t>(3 * e.image_h * e.image_w);
-      size_t b = 0;
-      for (auto& c : m.cells) {
-        if (!c->ready) continue;
-        for (size_t v = 0; v < c->views; ++v, ++b) {
-          const Frame& f = c->frames[v];
-          if (!e.device_preprocess) e.preprocess->run(f.pixels.data(), f.height, f.width, f.order, e.pixels + b * plane);
-          c->capture_ns[v] = f.capture_ns;
-        }
-      }
-      if (e.device_preprocess) {
-        // On the GPU, into the model's input: one call per run of views of
-        // the same size and channel order (the kernels follow on the stream
-        // the forward pass runs on).
-        e.images.clear();
-        const Frame* run0 = nullptr;
-        size_t first = 0;
-        auto flush = [&] {
-          if (e.images.empty()) return;
-          e.device_preprocess->run(e.images.data(), static_cast<int64_t>(e.images.size()), run0->height, run0->width,
-                                   run0->order, e.model->input_buffer() + first * plane);
-          first += e.images.size();
-          e.images.clear();
-        };
-        for (auto& c : m.cells) {
-          if (!c->ready) continue;
-          for (const Frame& f : c->frames) {
-            if (run0 != nullptr && (f.height != run0->height || f.width != run0->width || f.order != run0->order)) flush();
-            if (e.images.empty()) run0 = &f;
-            e.images.push_back(f.pixels.data());
-          }
-        }
-        flush();
-      }
-      const int64_t t_enc = mono_ns();
-      const int64_t enc_start_wall = wall_ns();
-      const auto out = e.device_preprocess ? e.model->forward_input(static_cast<int64_t>(B), e.image_h, e.image_w)
-                                           : e.model->forward(e.pixels, static_cast<int64_t>(B), e.image_h, e.image_w);
-      const int64_t enc_end_wall = wall_ns();
-      m.lat_preprocess.record(t_enc - t_pre);
-      m.lat_encode.record(mono_ns() - t_enc);
-      ++m.batches;
-      m.views_encoded += B;
-      m.largest_batch = std::max<uint64_t>(m.largest_batch, B);
-      if (B < total_views) ++m.partial_batches;
-      size_t first = 0;
-      for (auto& c : m.cells) {
-        if (!c->ready) continue;
-        m.publish(*c, e, out, first, enc_start_wall, enc_end_wall, warn_limit);
-        first += c->views;
-      }
-    }
-
+    if (views > 0) m.encode_and_publish(window, e, views, warn_limit);  // every ready cell's views, one batch
     if (mono_ns() >= next_status) {
       next_status += status_period;
-      auto& r = m.report;
-      r.rate("features_out", m.rate_out.take(mono_ns()).hz);
-      r.latency("preprocess", m.lat_preprocess);
-      r.latency("encode", m.lat_encode);
-      r.latency("capture_to_publish", m.lat_capture_to_publish);
-      r.counter("features_published", m.published);
-      r.counter("write_failures", m.write_failures);
-      r.counter("ticks_without_fresh_views", m.skew_waits);
-      r.counter("frame_sets_dropped", m.bad_frames);
-      r.counter("encode_batches", m.batches);
-      r.counter("views_encoded", m.views_encoded);
-      r.counter("largest_batch_views", m.largest_batch);
-      r.counter("batches_without_every_cell", m.partial_batches);
-      std::string problem = m.last_problem;
-      m.last_problem.clear();  // reported once per window
-      for (auto& c : m.cells) {
-        if (several) {
-          r.counter(c->cell_id + "_features_published", c->published);
-          r.counter(c->cell_id + "_ticks_without_fresh_views", c->ticks_without_views);
-        }
-        for (size_t v = 0; v < c->views; ++v) {
-          auto vc = c->capture->counters(v);
-          r.counter(c->capture->view_id(v) + "_frames", vc.frames);
-          r.counter(c->capture->view_id(v) + "_errors", vc.errors);
-          if (vc.ended || vc.errors) problem = "camera " + c->capture->view_id(v) + ": " + vc.last_error;
-        }
-      }
-      r.counter("encoder_swaps", m.swaps);
-      r.counter("encoder_swap_failures", m.swap_failures);
-      r.publish(*m.status_writer, problem.empty() ? pp_msg_SERVICE_STATE_RUNNING : pp_msg_SERVICE_STATE_DEGRADED,
-                problem, status_period);
-      m.publish_encoder_status();
+      m.report_status(status_period);
     }
   }
   spdlog::info("stopping: {} feature samples published, {} write failures", m.published, m.write_failures);
