@@ -65,6 +65,8 @@ bool parse_dtype(const std::string& s, DType* d) {
 
 }  // namespace
 
+// Longer than 80 lines: every check of an untrusted header (sizes, JSON,
+// dtypes, offsets, overlaps) before anything is mapped; one error each.
 SafeTensorsFile::SafeTensorsFile(const std::string& path) : path_(path) {
   fd_ = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
   if (fd_ < 0) throw Error(path + ": cannot open safetensors file: " + std::strerror(errno));

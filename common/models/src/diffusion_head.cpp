@@ -42,6 +42,8 @@ std::vector<float> alphas_cumprod(int64_t n) {
 
 class DiffusionHead final : public ActionHead {
  public:
+  // Longer than 80 lines: the denoiser's weights, time table, workspaces
+  // and causal masks, built at load in the order the steps use them.
   DiffusionHead(const PolicyConfig& config, Runtime& rt, const Trunk& trunk, Weights& w)
       : cfg(config), rt_(rt), trunk_(trunk), N(trunk.tokens()), P(trunk.tokens_per_frame()), R(trunk.out_width()) {
     const auto& d = cfg.diffusion;

@@ -229,6 +229,8 @@ uint64_t parse_fingerprint(const std::string& s, const std::string& origin) {
 
 }  // namespace
 
+// Longer than 80 lines: the checkpoint schema, field by field in the order
+// of docs/POLICY_CHECKPOINT.md, each with its check and error.
 PolicyConfig PolicyConfig::parse(const std::string& text, const std::string& origin) {
   const json j = pp::json::parse(text, origin);
   PolicyConfig c;

@@ -12,6 +12,8 @@
 
 namespace pp::models::detail {
 
+// Longer than 80 lines: the trunk's weights and workspaces in the order of
+// the computation (compression, input projection, blocks, output).
 Trunk::Trunk(const PolicyConfig& config, Runtime& rt, Weights& w) : cfg(config), rt_(rt) {
   const auto& o = cfg.obs;
   T = o.frames;

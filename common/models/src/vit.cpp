@@ -4,6 +4,7 @@
 #include <cstring>
 
 #include "blocks.hpp"
+#include "vit_keys.hpp"
 #include "pp/engine/interpolate.hpp"
 #include "pp/engine/json_config.hpp"
 #include "pp/engine/safetensors.hpp"
@@ -59,6 +60,8 @@ int64_t scaled_size(const engine::JsonConfig& j, const std::string& key, int64_t
 
 }  // namespace
 
+// Longer than 80 lines: one branch per family reading its config.json
+// fields in HF's names; splitting it would scatter one schema.
 VitConfig VitConfig::load(const std::string& model_dir) {
   engine::JsonConfig j(model_dir + "/config.json");
   VitConfig c;
@@ -256,11 +259,188 @@ Keys keys_of(const VitConfig& c) {
 
 }  // namespace
 
+std::vector<detail::VitTensor> detail::vit_tensor_table(const VitConfig& c) {
+  using Init = VitTensor::Init;
+  const Keys K = keys_of(c);
+  const int64_t D = c.hidden, G = c.image_size / c.patch, H = c.mlp_hidden, C = c.channels, p = c.patch;
+  std::vector<VitTensor> t;
+  auto add = [&](const std::string& name, engine::Shape shape, Init init = Init::kNormal, bool required = true) {
+    t.push_back({name, std::move(shape), init, required});
+  };
+  auto linear = [&](const std::string& name, int64_t out, int64_t in, bool bias) {
+    add(name + ".weight", {out, in});
+    if (bias) add(name + ".bias", {out});
+  };
+  auto norm = [&](const std::string& name_w, const std::string& name_b) {
+    add(name_w, {D}, Init::kOnes);
+    add(name_b, {D}, Init::kZeros);
+  };
+  const engine::Shape patch_shape =
+      c.family == VitFamily::kVjepa2 ? engine::Shape{D, C, c.tubelet, p, p} : engine::Shape{D, C, p, p};
+  // Embeddings, in each family's order.
+  switch (c.family) {
+    case VitFamily::kDinov2:
+      add(K.cls, {1, 1, D});
+      add("embeddings.mask_token", {1, D}, Init::kNormal, false);
+      add(K.pos, {1, 1 + G * G, D});
+      add(K.patch_w, patch_shape);
+      add(K.patch_b, {D});
+      if (c.registers > 0) add(K.registers, {1, c.registers, D});
+      break;
+    case VitFamily::kDinov3:
+      add(K.cls, {1, 1, D});
+      add("embeddings.mask_token", {1, 1, D}, Init::kNormal, false);
+      if (c.registers > 0) add(K.registers, {1, c.registers, D});
+      add(K.patch_w, patch_shape);
+      add(K.patch_b, {D});
+      break;
+    case VitFamily::kSiglip:
+      add(K.patch_w, patch_shape);
+      add(K.patch_b, {D});
+      add(K.pos, {G * G, D});
+      break;
+    case VitFamily::kVjepa2:
+      add(K.patch_w, patch_shape);
+      add(K.patch_b, {D});
+      break;
+  }
+  const bool dinov2_gated = c.family == VitFamily::kDinov2 && c.gated;
+  for (int64_t i = 0; i < c.layers; ++i) {
+    const std::string l = K.layer + std::to_string(i) + ".";
+    norm(l + K.norm1 + ".weight", l + K.norm1 + ".bias");
+    linear(l + K.q, D, D, c.q_bias);
+    linear(l + K.k, D, D, c.k_bias);
+    linear(l + K.v, D, D, c.v_bias);
+    linear(l + K.o, D, D, c.o_bias);
+    if (c.layerscale) add(l + K.ls1, {D}, Init::kLayerScale);
+    norm(l + K.norm2 + ".weight", l + K.norm2 + ".bias");
+    if (dinov2_gated) {
+      linear(l + K.fc1, 2 * H, D, c.mlp_bias);  // [gate; up] fused
+    } else if (c.gated) {
+      linear(l + K.gate, H, D, c.mlp_bias);
+      linear(l + K.up, H, D, c.mlp_bias);
+    } else {
+      linear(l + K.fc1, H, D, c.mlp_bias);
+    }
+    linear(l + K.fc2, D, H, c.mlp_bias);
+    if (c.layerscale) add(l + K.ls2, {D}, Init::kLayerScale);
+  }
+  norm(K.final_g, K.final_b);
+  return t;
+}
+
+// Layer i's weights: read, q/k/v (and a gated MLP's gate/up) fused, placed
+// in backend memory, and described as a shared block.
+VisionEncoder::Layer VisionEncoder::read_layer(engine::WeightStore& w, int64_t i) {
+  const auto& c = config_;
+  const Keys K = keys_of(c);
+  const int64_t D = c.hidden, H = c.mlp_hidden;
+  const bool dinov2_gated = c.family == VitFamily::kDinov2 && c.gated;
+  const std::string pre = K.layer + std::to_string(i) + ".";
+  Layer L;
+  L.n1_g = w.read(pre + K.norm1 + ".weight", {D});
+  L.n1_b = w.read(pre + K.norm1 + ".bias", {D});
+  // q, k and v fused into one [3D, D] projection: one GEMM instead of
+  // three; an absent bias is zero.
+  L.qkv_w = Tensor({3 * D, D});
+  L.qkv_b = Tensor({3 * D});
+  const std::string* names[3] = {&K.q, &K.k, &K.v};
+  const bool has_bias[3] = {c.q_bias, c.k_bias, c.v_bias};
+  for (int j = 0; j < 3; ++j) {
+    Tensor wk = w.read(pre + *names[j] + ".weight", {D, D});
+    std::memcpy(L.qkv_w.data() + j * D * D, wk.data(), static_cast<size_t>(D * D) * 4);
+    if (has_bias[j]) {
+      Tensor bk = w.read(pre + *names[j] + ".bias", {D});
+      std::memcpy(L.qkv_b.data() + j * D, bk.data(), static_cast<size_t>(D) * 4);
+    } else {
+      std::memset(L.qkv_b.data() + j * D, 0, static_cast<size_t>(D) * 4);
+    }
+  }
+  L.o_w = w.read(pre + K.o + ".weight", {D, D});
+  if (c.o_bias) L.o_b = w.read(pre + K.o + ".bias", {D});
+  L.n2_g = w.read(pre + K.norm2 + ".weight", {D});
+  L.n2_b = w.read(pre + K.norm2 + ".bias", {D});
+  if (c.layerscale) {
+    L.ls1 = w.read(pre + K.ls1, {D});
+    L.ls2 = w.read(pre + K.ls2, {D});
+  }
+  if (dinov2_gated) {
+    L.fc1_w = w.read(pre + K.fc1 + ".weight", {2 * H, D});
+    L.fc1_b = w.read(pre + K.fc1 + ".bias", {2 * H});
+  } else if (c.gated) {
+    // [gate; up] fused, so one GEMM feeds the backend's swiglu (silu of
+    // the first half times the second).
+    L.fc1_w = Tensor({2 * H, D});
+    L.fc1_b = Tensor({2 * H});
+    const std::string* parts[2] = {&K.gate, &K.up};
+    for (int j = 0; j < 2; ++j) {
+      Tensor wk = w.read(pre + *parts[j] + ".weight", {H, D});
+      std::memcpy(L.fc1_w.data() + j * H * D, wk.data(), static_cast<size_t>(H * D) * 4);
+      if (c.mlp_bias) {
+        Tensor bk = w.read(pre + *parts[j] + ".bias", {H});
+        std::memcpy(L.fc1_b.data() + j * H, bk.data(), static_cast<size_t>(H) * 4);
+      } else {
+        std::memset(L.fc1_b.data() + j * H, 0, static_cast<size_t>(H) * 4);
+      }
+    }
+  } else {
+    L.fc1_w = w.read(pre + K.fc1 + ".weight", {H, D});
+    if (c.mlp_bias) L.fc1_b = w.read(pre + K.fc1 + ".bias", {H});
+  }
+  L.fc2_w = w.read(pre + K.fc2 + ".weight", {D, H});
+  if (c.mlp_bias) L.fc2_b = w.read(pre + K.fc2 + ".bias", {D});
+  L.d = {place(L.n1_g), place(L.n1_b), place(L.qkv_w), place(L.qkv_b), place(L.o_w), place(L.o_b), place(L.ls1),
+         place(L.n2_g), place(L.n2_b), place(L.fc1_w), place(L.fc1_b), place(L.fc2_w), place(L.fc2_b), place(L.ls2)};
+  L.pre.qkv_w = engine::ConstMatrixView(L.d.qkv_w, 3 * D, D);
+  L.pre.qkv_b = L.d.qkv_b;
+  L.pre.o_w = engine::ConstMatrixView(L.d.o_w, D, D);
+  L.pre.o_b = L.d.o_b;
+  L.pre.ls1 = L.d.ls1;
+  L.pre.fc1_w = engine::ConstMatrixView(L.d.fc1_w, c.gated ? 2 * H : H, D);
+  L.pre.fc1_b = L.d.fc1_b;
+  L.pre.fc2_w = engine::ConstMatrixView(L.d.fc2_w, D, H);
+  L.pre.fc2_b = L.d.fc2_b;
+  L.pre.ls2 = L.d.ls2;
+  L.pre.gated = c.gated;
+  L.pre.act = c.mlp_act;
+  return L;
+}
+
+// Activations and outputs for the worst case (options_.max_batch images of
+// options_.image_h x image_w), the attention scratch and the tables of that
+// grid, once.
+void VisionEncoder::allocate_buffers() {
+  const auto& c = config_;
+  const auto& options = options_;
+  const int64_t D = c.hidden, p = c.patch, C = c.channels, H = c.mlp_hidden;
+  const bool learned_pos = !keys_of(c).pos.empty();
+  const int64_t B = options.max_batch;
+  const int64_t N = (options.image_h / p) * (options.image_w / p);
+  max_tokens_ = c.prefix_tokens() + N;
+  const int64_t M = B * max_tokens_;
+  x_ = activation(M * D);
+  h_ = activation(M * D);
+  qkv_ = activation(M * 3 * D);
+  attn_ = activation(M * D);
+  mlp_ = activation(M * (c.gated ? 2 * H : H));
+  if (c.gated) gate_ = activation(M * H);
+  im2col_ = activation(B * N * C * p * p);
+  out_ = activation(M * D);
+  pixels_ = activation(B * C * options.image_h * options.image_w);
+  if (!backend_.host_memory()) out_host_ = Tensor({M, D});
+  patches_out_ = Tensor({B, N, D});
+  if (c.cls) cls_out_ = Tensor({B, D});
+  if (c.registers > 0) reg_out_ = Tensor({B, c.registers, D});
+  pooled_out_ = Tensor({B, D});
+  backend_.reserve_attention(B, c.heads, max_tokens_);
+  if (learned_pos) position_embedding(options.image_h / p, options.image_w / p);
+  if (c.family == VitFamily::kDinov3 || c.family == VitFamily::kVjepa2) rope_tables(options.image_h / p, options.image_w / p);
+}
+
 VisionEncoder::VisionEncoder(const std::string& model_dir, const VitOptions& options, engine::Backend& backend)
     : config_(VitConfig::load(model_dir)), options_(options), backend_(backend) {
   const auto& c = config_;
-  const int64_t D = c.hidden, p = c.patch, C = c.channels, H = c.mlp_hidden;
-  const bool dinov2_gated = c.family == VitFamily::kDinov2 && c.gated;
+  const int64_t D = c.hidden, p = c.patch, C = c.channels;
   antialias_ = options.antialias < 0 ? (c.family == VitFamily::kDinov2 && c.registers > 0) : options.antialias != 0;
   if (options.max_batch < 1) {
     throw Error("VisionEncoder: max_batch must be >= 1, got " + std::to_string(options.max_batch));
@@ -274,40 +454,13 @@ VisionEncoder::VisionEncoder(const std::string& model_dir, const VitOptions& opt
                             "the offset interpolation is DINOv2's torch-hub mode");
   }
   const Keys K = keys_of(c);
-  const bool learned_pos = !K.pos.empty();
   pos_grid_ = c.image_size / p;
 
   engine::WeightStore w(model_dir);
   // Collect every missing key first, so one error lists them all.
-  std::vector<std::string> expected = {K.patch_w, K.patch_b, K.final_g, K.final_b};
-  if (c.cls) expected.push_back(K.cls);
-  if (learned_pos) expected.push_back(K.pos);
-  if (c.registers > 0) expected.push_back(K.registers);
-  auto linear_keys = [&](const std::string& pre, const std::string& name, bool bias) {
-    expected.push_back(pre + name + ".weight");
-    if (bias) expected.push_back(pre + name + ".bias");
-  };
-  for (int64_t i = 0; i < c.layers; ++i) {
-    const std::string pre = K.layer + std::to_string(i) + ".";
-    for (const std::string& n : {K.norm1, K.norm2}) {
-      expected.push_back(pre + n + ".weight");
-      expected.push_back(pre + n + ".bias");
-    }
-    linear_keys(pre, K.q, c.q_bias);
-    linear_keys(pre, K.k, c.k_bias);
-    linear_keys(pre, K.v, c.v_bias);
-    linear_keys(pre, K.o, c.o_bias);
-    if (c.layerscale) {
-      expected.push_back(pre + K.ls1);
-      expected.push_back(pre + K.ls2);
-    }
-    if (c.gated && !dinov2_gated) {
-      linear_keys(pre, K.gate, c.mlp_bias);
-      linear_keys(pre, K.up, c.mlp_bias);
-    } else {
-      linear_keys(pre, K.fc1, c.mlp_bias);
-    }
-    linear_keys(pre, K.fc2, c.mlp_bias);
+  std::vector<std::string> expected;
+  for (const auto& t : detail::vit_tensor_table(c)) {
+    if (t.required) expected.push_back(t.name);
   }
   std::string missing;
   size_t n_missing = 0;
@@ -352,76 +505,7 @@ VisionEncoder::VisionEncoder(const std::string& model_dir, const VitOptions& opt
   if (c.registers > 0) registers = w.read(K.registers, {1, c.registers, D});
   final_g_ = w.read(K.final_g, {D});
   final_b_ = w.read(K.final_b, {D});
-  for (int64_t i = 0; i < c.layers; ++i) {
-    const std::string pre = K.layer + std::to_string(i) + ".";
-    Layer L;
-    L.n1_g = w.read(pre + K.norm1 + ".weight", {D});
-    L.n1_b = w.read(pre + K.norm1 + ".bias", {D});
-    // q, k and v fused into one [3D, D] projection: one GEMM instead of
-    // three; an absent bias is zero.
-    L.qkv_w = Tensor({3 * D, D});
-    L.qkv_b = Tensor({3 * D});
-    const std::string* names[3] = {&K.q, &K.k, &K.v};
-    const bool has_bias[3] = {c.q_bias, c.k_bias, c.v_bias};
-    for (int j = 0; j < 3; ++j) {
-      Tensor wk = w.read(pre + *names[j] + ".weight", {D, D});
-      std::memcpy(L.qkv_w.data() + j * D * D, wk.data(), static_cast<size_t>(D * D) * 4);
-      if (has_bias[j]) {
-        Tensor bk = w.read(pre + *names[j] + ".bias", {D});
-        std::memcpy(L.qkv_b.data() + j * D, bk.data(), static_cast<size_t>(D) * 4);
-      } else {
-        std::memset(L.qkv_b.data() + j * D, 0, static_cast<size_t>(D) * 4);
-      }
-    }
-    L.o_w = w.read(pre + K.o + ".weight", {D, D});
-    if (c.o_bias) L.o_b = w.read(pre + K.o + ".bias", {D});
-    L.n2_g = w.read(pre + K.norm2 + ".weight", {D});
-    L.n2_b = w.read(pre + K.norm2 + ".bias", {D});
-    if (c.layerscale) {
-      L.ls1 = w.read(pre + K.ls1, {D});
-      L.ls2 = w.read(pre + K.ls2, {D});
-    }
-    if (dinov2_gated) {
-      L.fc1_w = w.read(pre + K.fc1 + ".weight", {2 * H, D});
-      L.fc1_b = w.read(pre + K.fc1 + ".bias", {2 * H});
-    } else if (c.gated) {
-      // [gate; up] fused, so one GEMM feeds the backend's swiglu (silu of
-      // the first half times the second).
-      L.fc1_w = Tensor({2 * H, D});
-      L.fc1_b = Tensor({2 * H});
-      const std::string* parts[2] = {&K.gate, &K.up};
-      for (int j = 0; j < 2; ++j) {
-        Tensor wk = w.read(pre + *parts[j] + ".weight", {H, D});
-        std::memcpy(L.fc1_w.data() + j * H * D, wk.data(), static_cast<size_t>(H * D) * 4);
-        if (c.mlp_bias) {
-          Tensor bk = w.read(pre + *parts[j] + ".bias", {H});
-          std::memcpy(L.fc1_b.data() + j * H, bk.data(), static_cast<size_t>(H) * 4);
-        } else {
-          std::memset(L.fc1_b.data() + j * H, 0, static_cast<size_t>(H) * 4);
-        }
-      }
-    } else {
-      L.fc1_w = w.read(pre + K.fc1 + ".weight", {H, D});
-      if (c.mlp_bias) L.fc1_b = w.read(pre + K.fc1 + ".bias", {H});
-    }
-    L.fc2_w = w.read(pre + K.fc2 + ".weight", {D, H});
-    if (c.mlp_bias) L.fc2_b = w.read(pre + K.fc2 + ".bias", {D});
-    L.d = {place(L.n1_g), place(L.n1_b), place(L.qkv_w), place(L.qkv_b), place(L.o_w), place(L.o_b), place(L.ls1),
-           place(L.n2_g), place(L.n2_b), place(L.fc1_w), place(L.fc1_b), place(L.fc2_w), place(L.fc2_b), place(L.ls2)};
-    L.pre.qkv_w = engine::ConstMatrixView(L.d.qkv_w, 3 * D, D);
-    L.pre.qkv_b = L.d.qkv_b;
-    L.pre.o_w = engine::ConstMatrixView(L.d.o_w, D, D);
-    L.pre.o_b = L.d.o_b;
-    L.pre.ls1 = L.d.ls1;
-    L.pre.fc1_w = engine::ConstMatrixView(L.d.fc1_w, c.gated ? 2 * H : H, D);
-    L.pre.fc1_b = L.d.fc1_b;
-    L.pre.fc2_w = engine::ConstMatrixView(L.d.fc2_w, D, H);
-    L.pre.fc2_b = L.d.fc2_b;
-    L.pre.ls2 = L.d.ls2;
-    L.pre.gated = c.gated;
-    L.pre.act = c.mlp_act;
-    layers_.push_back(std::move(L));
-  }
+  for (int64_t i = 0; i < c.layers; ++i) layers_.push_back(read_layer(w, i));
   // The prefix rows every sequence starts with: CLS (+ its position, DINOv2)
   // and the registers.
   const int64_t P = c.prefix_tokens();
@@ -456,28 +540,7 @@ VisionEncoder::VisionEncoder(const std::string& model_dir, const VitOptions& opt
     fingerprint_ = hash64(settings, sizeof(settings), w.content_hash());
   }
 
-  // Worst-case buffers.
-  const int64_t B = options.max_batch;
-  const int64_t N = (options.image_h / p) * (options.image_w / p);
-  max_tokens_ = c.prefix_tokens() + N;
-  const int64_t M = B * max_tokens_;
-  x_ = activation(M * D);
-  h_ = activation(M * D);
-  qkv_ = activation(M * 3 * D);
-  attn_ = activation(M * D);
-  mlp_ = activation(M * (c.gated ? 2 * H : H));
-  if (c.gated) gate_ = activation(M * H);
-  im2col_ = activation(B * N * C * p * p);
-  out_ = activation(M * D);
-  pixels_ = activation(B * C * options.image_h * options.image_w);
-  if (!backend_.host_memory()) out_host_ = Tensor({M, D});
-  patches_out_ = Tensor({B, N, D});
-  if (c.cls) cls_out_ = Tensor({B, D});
-  if (c.registers > 0) reg_out_ = Tensor({B, c.registers, D});
-  pooled_out_ = Tensor({B, D});
-  backend_.reserve_attention(B, c.heads, max_tokens_);
-  if (learned_pos) position_embedding(options.image_h / p, options.image_w / p);
-  if (c.family == VitFamily::kDinov3 || c.family == VitFamily::kVjepa2) rope_tables(options.image_h / p, options.image_w / p);
+  allocate_buffers();
   graphs_ = std::make_unique<engine::GraphCache>(backend_, options.graphs);
 }
 

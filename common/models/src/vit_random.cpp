@@ -6,6 +6,7 @@
 #include "pp/engine/safetensors.hpp"
 #include "pp/models/vit.hpp"
 #include "pp/util/error.hpp"
+#include "vit_keys.hpp"
 
 namespace pp::models {
 
@@ -152,96 +153,17 @@ void write_random_encoder(const std::string& dir, const VitConfig& c, uint64_t s
   std::mt19937_64 rng(seed);
   std::normal_distribution<float> normal(0.0f, 0.02f);
   std::vector<std::pair<std::string, Tensor>> ts;
-  auto add = [&](const std::string& name, engine::Shape shape, float fill = NAN) {
-    Tensor t(std::move(shape));
-    for (int64_t i = 0; i < t.size(); ++i) t.data()[i] = std::isnan(fill) ? normal(rng) : fill;
-    ts.emplace_back(name, std::move(t));
-  };
-  auto linear = [&](const std::string& name, int64_t out, int64_t in, bool bias) {
-    add(name + ".weight", {out, in});
-    if (bias) add(name + ".bias", {out});
-  };
-  auto norm = [&](const std::string& name, int64_t D) {
-    add(name + ".weight", {D}, 1.0f);
-    add(name + ".bias", {D}, 0.0f);
-  };
-  const int64_t D = c.hidden, G = c.image_size / c.patch, H = c.mlp_hidden, C = c.channels, p = c.patch;
-  switch (c.family) {
-    case VitFamily::kDinov2:
-      add("embeddings.cls_token", {1, 1, D});
-      add("embeddings.mask_token", {1, D});
-      add("embeddings.position_embeddings", {1, 1 + G * G, D});
-      add("embeddings.patch_embeddings.projection.weight", {D, C, p, p});
-      add("embeddings.patch_embeddings.projection.bias", {D});
-      if (c.registers > 0) add("embeddings.register_tokens", {1, c.registers, D});
-      for (int64_t i = 0; i < c.layers; ++i) {
-        const std::string l = "encoder.layer." + std::to_string(i) + ".";
-        norm(l + "norm1", D);
-        for (const char* k : {"query", "key", "value"}) linear(l + "attention.attention." + k, D, D, c.q_bias);
-        linear(l + "attention.output.dense", D, D, true);
-        add(l + "layer_scale1.lambda1", {D}, 0.1f);
-        norm(l + "norm2", D);
-        if (c.gated) {
-          linear(l + "mlp.weights_in", 2 * H, D, true);
-          linear(l + "mlp.weights_out", D, H, true);
-        } else {
-          linear(l + "mlp.fc1", H, D, true);
-          linear(l + "mlp.fc2", D, H, true);
-        }
-        add(l + "layer_scale2.lambda1", {D}, 0.1f);
-      }
-      norm("layernorm", D);
-      break;
-    case VitFamily::kDinov3:
-      add("embeddings.cls_token", {1, 1, D});
-      add("embeddings.mask_token", {1, 1, D});
-      if (c.registers > 0) add("embeddings.register_tokens", {1, c.registers, D});
-      add("embeddings.patch_embeddings.weight", {D, C, p, p});
-      add("embeddings.patch_embeddings.bias", {D});
-      for (int64_t i = 0; i < c.layers; ++i) {
-        const std::string l = "layer." + std::to_string(i) + ".";
-        norm(l + "norm1", D);
-        linear(l + "attention.q_proj", D, D, c.q_bias);
-        linear(l + "attention.k_proj", D, D, c.k_bias);
-        linear(l + "attention.v_proj", D, D, c.v_bias);
-        linear(l + "attention.o_proj", D, D, c.o_bias);
-        add(l + "layer_scale1.lambda1", {D}, 0.1f);
-        norm(l + "norm2", D);
-        if (c.gated) linear(l + "mlp.gate_proj", H, D, c.mlp_bias);
-        linear(l + "mlp.up_proj", H, D, c.mlp_bias);
-        linear(l + "mlp.down_proj", D, H, c.mlp_bias);
-        add(l + "layer_scale2.lambda1", {D}, 0.1f);
-      }
-      norm("norm", D);
-      break;
-    case VitFamily::kSiglip:
-      add("vision_model.embeddings.patch_embedding.weight", {D, C, p, p});
-      add("vision_model.embeddings.patch_embedding.bias", {D});
-      add("vision_model.embeddings.position_embedding.weight", {G * G, D});
-      for (int64_t i = 0; i < c.layers; ++i) {
-        const std::string l = "vision_model.encoder.layers." + std::to_string(i) + ".";
-        norm(l + "layer_norm1", D);
-        for (const char* k : {"q_proj", "k_proj", "v_proj", "out_proj"}) linear(l + "self_attn." + k, D, D, true);
-        norm(l + "layer_norm2", D);
-        linear(l + "mlp.fc1", H, D, true);
-        linear(l + "mlp.fc2", D, H, true);
-      }
-      norm("vision_model.post_layernorm", D);
-      break;
-    case VitFamily::kVjepa2:
-      add("encoder.embeddings.patch_embeddings.proj.weight", {D, C, c.tubelet, p, p});
-      add("encoder.embeddings.patch_embeddings.proj.bias", {D});
-      for (int64_t i = 0; i < c.layers; ++i) {
-        const std::string l = "encoder.layer." + std::to_string(i) + ".";
-        norm(l + "norm1", D);
-        for (const char* k : {"query", "key", "value"}) linear(l + "attention." + k, D, D, c.q_bias);
-        linear(l + "attention.proj", D, D, true);
-        norm(l + "norm2", D);
-        linear(l + "mlp.fc1", H, D, true);
-        linear(l + "mlp.fc2", D, H, true);
-      }
-      norm("encoder.layernorm", D);
-      break;
+  // The key table the loader checks (vit_keys.hpp), in the folder's order.
+  for (const auto& spec : detail::vit_tensor_table(c)) {
+    Tensor t(spec.shape);
+    using Init = detail::VitTensor::Init;
+    for (int64_t i = 0; i < t.size(); ++i) {
+      t.data()[i] = spec.init == Init::kNormal       ? normal(rng)
+                    : spec.init == Init::kOnes       ? 1.0f
+                    : spec.init == Init::kLayerScale ? 0.1f
+                                                     : 0.0f;
+    }
+    ts.emplace_back(spec.name, std::move(t));
   }
   std::vector<std::pair<std::string, const Tensor*>> refs;
   for (const auto& [n, t] : ts) refs.emplace_back(n, &t);

@@ -445,6 +445,8 @@ void EncoderService::Impl::publish_encoder_status() {
   encoder_status_writer->write(st);
 }
 
+// Longer than 80 lines: one case per EncoderCommand kind under the swap
+// lock, each with its reply.
 void EncoderService::Impl::on_command(const pp_msg_EncoderCommand& c) {
   if (cfg.identity().service_id() != c.target_service_id) return;
   maybe_switch();  // a finished load (or failure) is reported before a new command is taken

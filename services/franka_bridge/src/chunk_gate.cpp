@@ -59,6 +59,9 @@ Pose rotate(const Pose& p, const Vec3& rv) {
 }
 }  // namespace
 
+// Longer than 80 lines on purpose: the admission rules of a chunk, in the
+// order they are applied (docs/SAFETY.md), one return per rule, so a safety
+// review reads the whole gate in one place.
 Rejection ChunkGate::admit(const pp_msg_ActionChunk& c, const Snapshot& now, int64_t now_ns, Plan& plan,
                            std::string& why) {
   auto reject = [&](Rejection r, std::string w) {

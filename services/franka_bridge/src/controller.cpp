@@ -141,6 +141,8 @@ bool Controller::plan_point(const Plan& p, int64_t t, Joints& q, double& g) cons
   return true;
 }
 
+// Longer than 80 lines: the receding-horizon hand-over between plans (kept
+// steps, blending, interpolation) in one real-time, noexcept pass.
 Controller::Target Controller::target_at(int64_t t, bool advance) noexcept {
   Target tg;
   if (n_plans_ == 0) return tg;
@@ -238,6 +240,8 @@ Controller::Target Controller::target_at(int64_t t, bool advance) noexcept {
 // (braking distance); the TCP below ee_speed_scale x ee_v_max, slowing
 // towards the workspace faces (braking curves), and its acceleration below
 // ee_accel_scale x ee_a_max, also while braking.
+// Longer than 80 lines: every limit applied to one command in one pass, in
+// the order listed above; the real-time path allocates nothing.
 void Controller::generate(const Target* target, JointCommand& out) noexcept {
   const double dt = static_cast<double>(cfg_.period_ns) * 1e-9;
   const auto& L = cfg_.limits;
@@ -550,6 +554,10 @@ void Controller::publish(const RobotSample& s, int64_t now_ns) noexcept {
   snap_seq_.fetch_add(1, std::memory_order_release);  // even: done
 }
 
+// Longer than 80 lines on purpose: the 1 kHz cycle in its order (robot
+// faults and recovery, stops and releases, the next step's target or a
+// brake to a hold, the final check of the command), noexcept and
+// allocation-free; one function keeps that order reviewable (docs/SAFETY.md).
 bool Controller::on_cycle(const RobotSample& s, int64_t now_ns, JointCommand& out) noexcept {
   counters_.cycles.fetch_add(1, std::memory_order_relaxed);
   take_plans(now_ns);

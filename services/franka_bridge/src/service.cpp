@@ -283,6 +283,9 @@ struct BridgeService::Impl {
   }
 };
 
+// Longer than 80 lines: start-up in its order (real-time resources, the
+// backend, DDS endpoints with their filters and listeners, the watchdog),
+// each failing loudly with what to fix.
 BridgeService::BridgeService(const config::FrankaBridgeConfig& cfg) : impl_(std::make_unique<Impl>(cfg)) {
   Impl& m = *impl_;
   const auto& rt = cfg.realtime();
@@ -399,6 +402,8 @@ void BridgeService::stop() noexcept {
   if (impl_->stop_guard) impl_->stop_guard->trigger();
 }
 
+// Longer than 80 lines: the control thread and the service loop that feeds
+// it, side by side, so their hand-over is read in one place.
 int BridgeService::run() {
   Impl& m = *impl_;
   // The control thread: real-time settings, then the backend's loop.

@@ -385,6 +385,8 @@ struct WorldService::Impl {
   }
 
   // Runs one episode to its end; returns false when the service must stop.
+  // Longer than 80 lines: one episode's lifecycle (reset, events, stepping
+  // with the clock, success or timeout, the end event) in order.
   bool run_episode(uint64_t seed) {
     ++episode_id;
     world->reset(seed);

@@ -38,6 +38,10 @@
 #include "pp/engine/graph_cache.hpp"
 #include "pp/engine/tensor.hpp"
 
+namespace pp::engine {
+class WeightStore;
+}
+
 namespace pp::models {
 
 enum class VitFamily { kDinov2, kDinov3, kSiglip, kVjepa2 };
@@ -173,6 +177,8 @@ class VisionEncoder {
   const float* place(engine::Tensor& t);
   /// Backend memory for n floats of activations.
   float* activation(int64_t n);
+  Layer read_layer(engine::WeightStore& w, int64_t i);
+  void allocate_buffers();
 
   VitConfig config_;
   VitOptions options_;
