@@ -217,24 +217,25 @@ class CpuBackend final : public Backend {
   }
 
   void do_rope(MatrixView xv, const RopeParams& p) override {
-    const auto [x, ldx, B, T, first, heads, hd, cos, sin, R, pairing] = unpack(xv, p);
-    const int64_t n = T - first;
-    if (n <= 0 || R <= 0) return;
-    parallel_for(B * n, [&](int64_t r) {
+    // (a named struct, not a structured binding: the lambda below captures it)
+    const RopeCall op = unpack(xv, p);
+    const int64_t n = op.tokens - op.first;
+    if (n <= 0 || op.rot_dims <= 0) return;
+    parallel_for(op.batch * n, [&](int64_t r) {
       const int64_t b = r / n, t = r % n;
-      const float* c = cos + t * R;
-      const float* s = sin + t * R;
-      for (int64_t h = 0; h < heads; ++h) {
-        float* v = x + (b * T + first + t) * ldx + h * hd;
-        if (pairing == RopePairing::kHalf) {
-          const int64_t half = R / 2;
+      const float* c = op.cos + t * op.rot_dims;
+      const float* s = op.sin + t * op.rot_dims;
+      for (int64_t h = 0; h < op.heads; ++h) {
+        float* v = op.x + (b * op.tokens + op.first + t) * op.ldx + h * op.head_dim;
+        if (op.pairing == RopePairing::kHalf) {
+          const int64_t half = op.rot_dims / 2;
           for (int64_t i = 0; i < half; ++i) {
             const float a = v[i], bb = v[i + half];
             v[i] = a * c[i] - bb * s[i];
             v[i + half] = bb * c[i + half] + a * s[i + half];
           }
         } else {
-          for (int64_t i = 0; i + 1 < R; i += 2) {
+          for (int64_t i = 0; i + 1 < op.rot_dims; i += 2) {
             const float a = v[i], bb = v[i + 1];
             v[i] = a * c[i] - bb * s[i];
             v[i + 1] = bb * c[i + 1] + a * s[i + 1];
@@ -259,54 +260,55 @@ class CpuBackend final : public Backend {
 
   void do_attention(ConstMatrixView qv, ConstMatrixView kv, ConstMatrixView vv, const AttentionParams& p,
                     MatrixView ov) override {
-    const auto [q, k, v, out, ldq, ldk, ldv, ldo, B, Tq, Tk, heads, hd, scale, mask] = unpack(qv, kv, vv, p, ov);
+    // (a named struct, not a structured binding: lambdas below capture it)
+    const AttentionCall op = unpack(qv, kv, vv, p, ov);
     if (omp_in_parallel()) throw Error("cpu attention: called inside an OpenMP parallel region (one caller at a time)");
-    if (static_cast<size_t>(Tq * Tk) > scratch_per_thread_) {
-      throw Error("cpu attention: " + std::to_string(Tq) + "x" + std::to_string(Tk) +
+    if (static_cast<size_t>(op.tq * op.tk) > scratch_per_thread_) {
+      throw Error("cpu attention: " + std::to_string(op.tq) + "x" + std::to_string(op.tk) +
                   " scores exceed the reserved scratch; call reserve_attention at load");
     }
     // Parallel over (batch, head) pairs; everything inside is single-threaded.
-    parallel_for(B * heads, [&](int64_t bh) {
-      const int64_t b = bh / heads, h = bh % heads;
+    parallel_for(op.batch * op.heads, [&](int64_t bh) {
+      const int64_t b = bh / op.heads, h = bh % op.heads;
       // Slot of this thread: 0 outside a region, else < threads_ (team size).
       const int tid = omp_get_level() <= 1 ? omp_get_thread_num() : 0;
       float* S = scratch_.data() + static_cast<size_t>(std::min(tid, threads_ - 1)) * scratch_per_thread_;
       // Per-head products with single-threaded sgemm (we are inside our
       // parallel region): no allocation, unlike Eigen's blocked product.
-      const float* Q = q + b * Tq * ldq + h * hd;
-      const float* Km = k + b * Tk * ldk + h * hd;
-      const float* V = v + b * Tk * ldv + h * hd;
+      const float* Q = op.q + b * op.tq * op.ldq + h * op.head_dim;
+      const float* Km = op.k + b * op.tk * op.ldk + h * op.head_dim;
+      const float* V = op.v + b * op.tk * op.ldv + h * op.head_dim;
       // Query rows in blocks that share a key range: one per frame for
       // block-causal masks, 64 rows for token-causal ones, all rows
       // otherwise. Keys past a block's range are never computed.
       int64_t i0 = 0;
-      while (i0 < Tq) {
-        int64_t i1 = Tq;
-        if (mask.kind == AttentionMask::Kind::kBlockCausal) {
-          const int64_t f = (i0 + mask.query_offset) / mask.frame_tokens;
-          i1 = std::min(Tq, (f + 1) * mask.frame_tokens - mask.query_offset);
-        } else if (mask.kind == AttentionMask::Kind::kTokenCausal) {
-          i1 = std::min(Tq, i0 + 64);
+      while (i0 < op.tq) {
+        int64_t i1 = op.tq;
+        if (op.mask.kind == AttentionMask::Kind::kBlockCausal) {
+          const int64_t f = (i0 + op.mask.query_offset) / op.mask.frame_tokens;
+          i1 = std::min(op.tq, (f + 1) * op.mask.frame_tokens - op.mask.query_offset);
+        } else if (op.mask.kind == AttentionMask::Kind::kTokenCausal) {
+          i1 = std::min(op.tq, i0 + 64);
         }
-        const int64_t kend = mask.key_end(i1 - 1, Tk);
+        const int64_t kend = op.mask.key_end(i1 - 1, op.tk);
         const int64_t rows = i1 - i0;
         cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasTrans, static_cast<blasint>(rows), static_cast<blasint>(kend),
-                    static_cast<blasint>(hd), scale, Q + i0 * ldq, static_cast<blasint>(ldq), Km,
-                    static_cast<blasint>(ldk), 0.0f, S, static_cast<blasint>(kend));
+                    static_cast<blasint>(op.head_dim), op.scale, Q + i0 * op.ldq, static_cast<blasint>(op.ldq), Km,
+                    static_cast<blasint>(op.ldk), 0.0f, S, static_cast<blasint>(kend));
         for (int64_t r = 0; r < rows; ++r) {
           float* row = S + r * kend;
-          if (mask.kind == AttentionMask::Kind::kTokenCausal || mask.kind == AttentionMask::Kind::kExplicit) {
+          if (op.mask.kind == AttentionMask::Kind::kTokenCausal || op.mask.kind == AttentionMask::Kind::kExplicit) {
             for (int64_t j = 0; j < kend; ++j) {
-              if (!mask.visible(i0 + r, j, Tk)) row[j] = -std::numeric_limits<float>::infinity();
+              if (!op.mask.visible(i0 + r, j, op.tk)) row[j] = -std::numeric_limits<float>::infinity();
             }
           }
           ArrMap rr(row, kend);
           rr = (rr - rr.maxCoeff()).exp();
           rr *= 1.0f / rr.sum();
         }
-        cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, static_cast<blasint>(rows), static_cast<blasint>(hd),
-                    static_cast<blasint>(kend), 1.0f, S, static_cast<blasint>(kend), V, static_cast<blasint>(ldv), 0.0f,
-                    out + (b * Tq + i0) * ldo + h * hd, static_cast<blasint>(ldo));
+        cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, static_cast<blasint>(rows), static_cast<blasint>(op.head_dim),
+                    static_cast<blasint>(kend), 1.0f, S, static_cast<blasint>(kend), V, static_cast<blasint>(op.ldv), 0.0f,
+                    op.out + (b * op.tq + i0) * op.ldo + h * op.head_dim, static_cast<blasint>(op.ldo));
         i0 = i1;
       }
     });
