@@ -17,6 +17,7 @@
 #include <utility>
 
 #include "action_head.hpp"
+#include "policy_keys.hpp"
 #include "pp/util/error.hpp"
 
 namespace pp::models::detail {
@@ -48,25 +49,26 @@ class DiffusionHead final : public ActionHead {
       : cfg(config), rt_(rt), trunk_(trunk), N(trunk.tokens()), P(trunk.tokens_per_frame()), R(trunk.out_width()) {
     const auto& d = cfg.diffusion;
     const int64_t Dd = d.d_model, H = d.horizon, A = cfg.action.dim;
-    input_emb = w.lin("head.input_emb");
-    pos_emb = w.take("head.pos_emb");
+    input_emb = w.lin(keys::kInputEmb);
+    pos_emb = w.take(keys::kPosEmb);
     d_pos_emb = w.place(pos_emb);
-    time_pos = w.take("head.time_pos_emb");
-    if (d.cond_obs_emb) cond_obs = w.lin("head.cond_obs_emb");
+    time_pos = w.take(keys::kTimePosEmb);
+    if (d.cond_obs_emb) cond_obs = w.lin(keys::kCondObsEmb);
     if (d.cond_mlp) {
-      cond0 = w.lin("head.cond_encoder.0");
-      cond1 = w.lin("head.cond_encoder.1");
+      cond0 = w.lin(keys::kCondEncoder0);
+      cond1 = w.lin(keys::kCondEncoder1);
     }
     for (int64_t l = 0; l < d.layers; ++l) {
-      const std::string p = "head.layers." + std::to_string(l);
-      DLayer ly{w.norm(p + ".norm1"), w.norm(p + ".norm2"), w.norm(p + ".norm3"), w.lin(p + ".self_attn.qkv"),
-                w.lin(p + ".self_attn.out"), w.lin(p + ".cross_attn.q"), w.lin(p + ".cross_attn.kv"),
-                w.lin(p + ".cross_attn.out"), w.lin(p + ".ff1"), w.lin(p + ".ff2"), {}};
+      const std::string p = keys::denoiser_layer(l);
+      DLayer ly{w.norm(p + keys::kNorm1),  w.norm(p + keys::kNorm2), w.norm(p + keys::kNorm3),
+                w.lin(p + keys::kSelfQkv), w.lin(p + keys::kSelfOut), w.lin(p + keys::kCrossQ),
+                w.lin(p + keys::kCrossKv), w.lin(p + keys::kCrossOut), w.lin(p + keys::kFf1),
+                w.lin(p + keys::kFf2), {}};
       ly.pre = pre_norm_block(ly.qkv, ly.out, ly.ff1, ly.ff2, Activation::kGeluExact);
       dlayers.push_back(std::move(ly));
     }
-    dln_f = w.norm("head.ln_f");
-    dhead = w.lin("head.head");
+    dln_f = w.norm(keys::kHeadLnF);
+    dhead = w.lin(keys::kHeadOut);
     ac = alphas_cumprod(d.train_steps);
 
     const int64_t M = 1 + N;  // memory: time token, then the trunk's tokens

@@ -27,6 +27,7 @@
 #include <random>
 
 #include "action_head.hpp"
+#include "policy_keys.hpp"
 #include "policy_parts.hpp"
 #include "pp/engine/safetensors.hpp"
 #include "pp/models/policy.hpp"
@@ -178,11 +179,11 @@ void write_random_policy(const std::string& dir, const PolicyConfig& config, uin
     float* p = t.data();
     if (norm) {
       std::fill(p, p + t.size(), weight ? 1.0f : 0.0f);
-    } else if (shape.size() >= 2 && name != "head.codebooks") {
+    } else if (shape.size() >= 2 && name != keys::kCodebooks) {
       const float s = 1.0f / std::sqrt(static_cast<float>(shape.back()));
       for (int64_t i = 0; i < t.size(); ++i) p[i] = nd(rng) * s;
     } else {
-      const float s = name == "head.codebooks" ? 1.0f : 0.02f;
+      const float s = name == keys::kCodebooks ? 1.0f : 0.02f;
       for (int64_t i = 0; i < t.size(); ++i) p[i] = nd(rng) * s;
     }
     owned.emplace_back(name, std::move(t));

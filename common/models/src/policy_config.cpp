@@ -14,6 +14,7 @@
 #include "pp/util/args.hpp"
 #include "pp/util/error.hpp"
 #include "pp/util/json.hpp"
+#include "policy_keys.hpp"
 
 namespace pp::models {
 
@@ -489,60 +490,60 @@ std::vector<std::pair<std::string, engine::Shape>> PolicyConfig::tensors() const
   const int64_t E = trunk.d_model;
   if (obs.compress.kind == CompressKind::kConv) {
     const int64_t k = obs.compress.kernel;
-    t.push_back({"trunk.compress.conv.weight", {obs.compress.channels, obs.token_dim, k, k}});
-    t.push_back({"trunk.compress.conv.bias", {obs.compress.channels}});
+    t.push_back({std::string(keys::kCompressConv) + ".weight", {obs.compress.channels, obs.token_dim, k, k}});
+    t.push_back({std::string(keys::kCompressConv) + ".bias", {obs.compress.channels}});
   }
-  linear_keys(t, "trunk.input", obs.input_dim(), E);
-  t.push_back({"trunk.pos_embed", {trunk.max_positions, E}});
+  linear_keys(t, keys::kTrunkInput, obs.input_dim(), E);
+  t.push_back({keys::kTrunkPos, {trunk.max_positions, E}});
   for (int64_t l = 0; l < trunk.layers; ++l) {
-    const std::string p = "trunk.blocks." + std::to_string(l);
-    norm_keys(t, p + ".ln_1", E);
-    linear_keys(t, p + ".attn.c_attn", E, 3 * E);
-    linear_keys(t, p + ".attn.c_proj", E, E);
-    norm_keys(t, p + ".ln_2", E);
-    linear_keys(t, p + ".mlp.c_fc", E, trunk.mlp_hidden);
-    linear_keys(t, p + ".mlp.c_proj", trunk.mlp_hidden, E);
+    const std::string p = keys::trunk_block(l);
+    norm_keys(t, p + keys::kLn1, E);
+    linear_keys(t, p + keys::kAttnQkv, E, 3 * E);
+    linear_keys(t, p + keys::kAttnProj, E, E);
+    norm_keys(t, p + keys::kLn2, E);
+    linear_keys(t, p + keys::kMlpFc, E, trunk.mlp_hidden);
+    linear_keys(t, p + keys::kMlpProj, trunk.mlp_hidden, E);
   }
-  if (trunk.final_norm) norm_keys(t, "trunk.ln_f", E);
-  if (trunk.output_dim > 0) linear_keys(t, "trunk.lm_head", E, trunk.output_dim, false);
+  if (trunk.final_norm) norm_keys(t, keys::kTrunkLnF, E);
+  if (trunk.output_dim > 0) linear_keys(t, keys::kTrunkLmHead, E, trunk.output_dim, false);
   const int64_t R = trunk.out_dim();
   if (head == HeadKind::kVqBet) {
     const auto& v = vqbet;
     if (v.sequential_select) {
-      mlp_keys(t, "head.bin1", R, v.bin1_hidden, v.codes);
-      mlp_keys(t, "head.bin2", R + v.codes, v.bin2_hidden, v.codes);
+      mlp_keys(t, keys::kBin1, R, v.bin1_hidden, v.codes);
+      mlp_keys(t, keys::kBin2, R + v.codes, v.bin2_hidden, v.codes);
     } else {
-      mlp_keys(t, "head.bin", R, v.bin_hidden, v.groups * v.codes);
+      mlp_keys(t, keys::kBin, R, v.bin_hidden, v.groups * v.codes);
     }
-    mlp_keys(t, "head.offset", R, v.offset_hidden, v.groups * v.codes * action.chunk * action.dim);
-    t.push_back({"head.codebooks", {v.groups, v.codes, v.latent}});
-    mlp_keys(t, "head.decoder", v.latent, v.decoder_hidden, action.chunk * action.dim);
+    mlp_keys(t, keys::kOffset, R, v.offset_hidden, v.groups * v.codes * action.chunk * action.dim);
+    t.push_back({keys::kCodebooks, {v.groups, v.codes, v.latent}});
+    mlp_keys(t, keys::kDecoder, v.latent, v.decoder_hidden, action.chunk * action.dim);
   } else {
     const auto& d = diffusion;
     const int64_t D = d.d_model;
-    linear_keys(t, "head.input_emb", action.dim, D);
-    t.push_back({"head.pos_emb", {d.horizon, D}});
-    t.push_back({"head.time_pos_emb", {D}});
-    if (d.cond_obs_emb) linear_keys(t, "head.cond_obs_emb", R, D);
+    linear_keys(t, keys::kInputEmb, action.dim, D);
+    t.push_back({keys::kPosEmb, {d.horizon, D}});
+    t.push_back({keys::kTimePosEmb, {D}});
+    if (d.cond_obs_emb) linear_keys(t, keys::kCondObsEmb, R, D);
     if (d.cond_mlp) {
-      linear_keys(t, "head.cond_encoder.0", D, 4 * D);
-      linear_keys(t, "head.cond_encoder.1", 4 * D, D);
+      linear_keys(t, keys::kCondEncoder0, D, 4 * D);
+      linear_keys(t, keys::kCondEncoder1, 4 * D, D);
     }
     for (int64_t l = 0; l < d.layers; ++l) {
-      const std::string p = "head.layers." + std::to_string(l);
-      norm_keys(t, p + ".norm1", D);
-      linear_keys(t, p + ".self_attn.qkv", D, 3 * D);
-      linear_keys(t, p + ".self_attn.out", D, D);
-      norm_keys(t, p + ".norm2", D);
-      linear_keys(t, p + ".cross_attn.q", D, D);
-      linear_keys(t, p + ".cross_attn.kv", D, 2 * D);
-      linear_keys(t, p + ".cross_attn.out", D, D);
-      norm_keys(t, p + ".norm3", D);
-      linear_keys(t, p + ".ff1", D, d.mlp_hidden);
-      linear_keys(t, p + ".ff2", d.mlp_hidden, D);
+      const std::string p = keys::denoiser_layer(l);
+      norm_keys(t, p + keys::kNorm1, D);
+      linear_keys(t, p + keys::kSelfQkv, D, 3 * D);
+      linear_keys(t, p + keys::kSelfOut, D, D);
+      norm_keys(t, p + keys::kNorm2, D);
+      linear_keys(t, p + keys::kCrossQ, D, D);
+      linear_keys(t, p + keys::kCrossKv, D, 2 * D);
+      linear_keys(t, p + keys::kCrossOut, D, D);
+      norm_keys(t, p + keys::kNorm3, D);
+      linear_keys(t, p + keys::kFf1, D, d.mlp_hidden);
+      linear_keys(t, p + keys::kFf2, d.mlp_hidden, D);
     }
-    norm_keys(t, "head.ln_f", D);
-    linear_keys(t, "head.head", D, action.dim);
+    norm_keys(t, keys::kHeadLnF, D);
+    linear_keys(t, keys::kHeadOut, D, action.dim);
   }
   return t;
 }

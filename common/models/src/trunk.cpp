@@ -9,6 +9,7 @@
 #include <utility>
 
 #include "pp/util/error.hpp"
+#include "policy_keys.hpp"
 
 namespace pp::models::detail {
 
@@ -37,9 +38,9 @@ Trunk::Trunk(const PolicyConfig& config, Runtime& rt, Weights& w) : cfg(config),
     bins_w = bins(o.grid_w, cw);
   } else if (o.compress.kind == CompressKind::kConv) {
     const int64_t k = o.compress.kernel;
-    conv_w = w.take("trunk.compress.conv.weight");
+    conv_w = w.take(std::string(keys::kCompressConv) + ".weight");
     conv_w.reshape({D, Din * k * k});
-    conv_b = w.take("trunk.compress.conv.bias");
+    conv_b = w.take(std::string(keys::kCompressConv) + ".bias");
     d_conv_w = w.place(conv_w);
     d_conv_b = w.place(conv_b);
     // The window's im2col rows, then an image goal's (both uploaded
@@ -52,8 +53,8 @@ Trunk::Trunk(const PolicyConfig& config, Runtime& rt, Weights& w) : cfg(config),
   {
     // Only its column blocks are used (placed below), not the whole matrix.
     Lin in;
-    in.w = w.take("trunk.input.weight");
-    in.b = w.take("trunk.input.bias");
+    in.w = w.take(std::string(keys::kTrunkInput) + ".weight");
+    in.b = w.take(std::string(keys::kTrunkInput) + ".bias");
     // The goal part of the input: an image goal has the trunk's
     // (compressed) width, a vector goal its own.
     const int64_t g = o.goal == GoalKind::kImage ? D : o.goal_width();
@@ -66,12 +67,12 @@ Trunk::Trunk(const PolicyConfig& config, Runtime& rt, Weights& w) : cfg(config),
     d_in_prop = w.place(in_prop);
     d_in_b = w.place(in_b);
   }
-  pos = w.take("trunk.pos_embed");
+  pos = w.take(keys::kTrunkPos);
   d_pos = w.place(pos);
   for (int64_t l = 0; l < cfg.trunk.layers; ++l) {
-    const std::string p = "trunk.blocks." + std::to_string(l);
-    Block b{w.norm(p + ".ln_1"), w.norm(p + ".ln_2"), w.lin(p + ".attn.c_attn"), w.lin(p + ".attn.c_proj"),
-            w.lin(p + ".mlp.c_fc"), w.lin(p + ".mlp.c_proj"), {}};
+    const std::string p = keys::trunk_block(l);
+    Block b{w.norm(p + keys::kLn1), w.norm(p + keys::kLn2), w.lin(p + keys::kAttnQkv), w.lin(p + keys::kAttnProj),
+            w.lin(p + keys::kMlpFc), w.lin(p + keys::kMlpProj), {}};
     b.pre = pre_norm_block(b.qkv, b.proj, b.fc, b.cproj, cfg.trunk.activation);
     blocks.push_back(std::move(b));
   }
@@ -82,8 +83,8 @@ Trunk::Trunk(const PolicyConfig& config, Runtime& rt, Weights& w) : cfg(config),
     rt_.be.prepare_weight(q.dw + E * E, 2 * E, E);
     rt_.be.prepare_weight(q.dw, E, E);
   }
-  if (cfg.trunk.final_norm) ln_f = w.norm("trunk.ln_f");
-  if (cfg.trunk.output_dim > 0) lm_head = w.lin("trunk.lm_head", false);
+  if (cfg.trunk.final_norm) ln_f = w.norm(keys::kTrunkLnF);
+  if (cfg.trunk.output_dim > 0) lm_head = w.lin(keys::kTrunkLmHead, false);
 
   feats = rt_.work(N * D, true);
   if (o.proprio_dim > 0) {

@@ -17,6 +17,7 @@
 #include <string>
 
 #include "action_head.hpp"
+#include "policy_keys.hpp"
 #include "pp/util/error.hpp"
 
 namespace pp::models::detail {
@@ -33,15 +34,15 @@ class VqBetHead final : public ActionHead {
       for (const auto& l : layers) widest = std::max(widest, l.out);
     };
     if (v.sequential_select) {
-      bin1 = w.mlp("head.bin1", v.bin1_hidden.size());
-      bin2 = w.mlp("head.bin2", v.bin2_hidden.size());
+      bin1 = w.mlp(keys::kBin1, v.bin1_hidden.size());
+      bin2 = w.mlp(keys::kBin2, v.bin2_hidden.size());
       widen(bin1);
       widen(bin2);
     } else {
-      bin = w.mlp("head.bin", v.bin_hidden.size());
+      bin = w.mlp(keys::kBin, v.bin_hidden.size());
       widen(bin);
     }
-    offset = w.mlp("head.offset", v.offset_hidden.size());
+    offset = w.mlp(keys::kOffset, v.offset_hidden.size());
     for (size_t i = 0; i + 1 < offset.size(); ++i) widest = std::max(widest, offset[i].out);
     {
       // The head's last offset layer is used one (group, code) row block at
@@ -50,8 +51,8 @@ class VqBetHead final : public ActionHead {
       const int64_t WA = cfg.action.chunk * cfg.action.dim;
       for (int64_t row0 = 0; row0 < last.out; row0 += WA) rt_.be.prepare_weight(last.dw + row0 * last.in, WA, last.in);
     }
-    codebooks = w.take("head.codebooks");
-    decoder = w.mlp("head.decoder", v.decoder_hidden.size());
+    codebooks = w.take(keys::kCodebooks);
+    decoder = w.mlp(keys::kDecoder, v.decoder_hidden.size());
     widen(decoder);
     mlp_a = rt_.work(widest);
     mlp_b = rt_.work(widest);
