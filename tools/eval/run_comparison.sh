@@ -19,7 +19,8 @@
 # cameras render SIZE x SIZE), STEPS_VQBET (6000), STEPS_DP (6000),
 # PRETRAIN_MINUTES (12), TIME (simulated | realtime), FRAMES (2: the
 # trunk's window), DATA_TAG (the dataset WORK/data/TASK$DATA_TAG), TAG
-# (appended to policy names).
+# (appended to policy names), TRAIN_SEED (0: the training seed, for a
+# replicate of a row: TRAIN_SEED=1 TAG=_seed1).
 #
 # Observations: patches_all = all patch tokens (8x8 per view); patches = the patch tokens, each 2x2 block of the encoder's
 # 8x8 grid averaged (avg_pool:4x4, the paper's compression study: a 4x4 grid
@@ -42,6 +43,7 @@ TIME="${TIME:-simulated}"
 FRAMES="${FRAMES:-2}"
 DATA_TAG="${DATA_TAG:-}"   # record into WORK/data/TASK$DATA_TAG (e.g. a larger set beside the first)
 TAG="${TAG:-}"             # appended to the policy names (runs with other settings side by side)
+TRAIN_SEED="${TRAIN_SEED:-0}"
 PY=/usr/bin/python3
 mkdir -p "$WORK"
 
@@ -119,7 +121,7 @@ stage_train() {  # stage_train TASK HEAD OBS
     # shellcheck disable=SC2046
     timed "train_$name" "$PY" "$SRC/tools/pp_train.py" --dataset "$WORK/data/$task$DATA_TAG/dataset.hdf5" \
       --features "$WORK/data/$task$DATA_TAG/features_$id.hdf5" --head "$head" $(obs_flags "$obs") $(head_flags "$head") \
-      --frames "$FRAMES" --chunk 10 --d-model 128 --layers 4 --heads 4 --batch 32 --seed 0 --threads 2 --quiet \
+      --frames "$FRAMES" --chunk 10 --d-model 128 --layers 4 --heads 4 --batch 32 --seed "$TRAIN_SEED" --threads 2 --quiet \
       --out "$run" --export "$ckpt" --policy-id "$name" --force
     touch "$ckpt.done"
   fi
