@@ -34,6 +34,32 @@ void OpCounter::attention(ConstMatrixView q, ConstMatrixView k, ConstMatrixView 
   flops += 4.0 * keys * static_cast<double>(p.batch) * static_cast<double>(q.cols);
 }
 
+void counted_region(engine::GraphCache& graphs, uint64_t key, const std::function<void()>& ops, double& flops,
+                    std::unordered_map<uint64_t, double>& region_flops, uint64_t flop_key) {
+  struct Ctx {
+    const std::function<void()>* ops;
+    double* flops;
+    double before;
+    bool ran;
+  } ctx{&ops, &flops, flops, false};
+  Ctx* c = &ctx;  // captured alone: the std::function stores it without allocating
+  graphs.run(key, [c] {
+    *c->flops = c->before;  // a failed recording counted too: start again
+    c->ran = true;
+    (*c->ops)();
+  });
+  auto it = region_flops.find(flop_key);
+  if (ctx.ran) {
+    if (it == region_flops.end()) {
+      region_flops.emplace(flop_key, flops - ctx.before);
+    } else {
+      it->second = flops - ctx.before;
+    }
+  } else {
+    flops = ctx.before + (it != region_flops.end() ? it->second : 0.0);
+  }
+}
+
 BlockBuffers BlockBuffers::first_rows(int64_t n) const {
   BlockBuffers b = *this;
   for (MatrixView* m : {&b.h, &b.qkv, &b.attn, &b.y, &b.mlp, &b.gate}) {

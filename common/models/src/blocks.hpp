@@ -16,9 +16,12 @@
 //   token, everything else for the rows from first_query on.
 
 #include <cstdint>
+#include <functional>
+#include <unordered_map>
 #include <vector>
 
 #include "pp/engine/backend.hpp"
+#include "pp/engine/graph_cache.hpp"
 #include "pp/engine/tensor.hpp"
 
 namespace pp::models::detail {
@@ -42,6 +45,13 @@ class OpCounter {
   void attention(engine::ConstMatrixView q, engine::ConstMatrixView k, engine::ConstMatrixView v,
                  const engine::AttentionParams& p, engine::MatrixView out);
 };
+
+// Runs `ops` (operators only) through `graphs` under `key`. The flops ops
+// add to `flops` when they run are remembered under `flop_key` and added
+// again when the graph is only replayed, so a run counts the same with
+// graphs on or off (the policy's regions, the ViT's forward).
+void counted_region(engine::GraphCache& graphs, uint64_t key, const std::function<void()>& ops, double& flops,
+                    std::unordered_map<uint64_t, double>& region_flops, uint64_t flop_key);
 
 // One pre-norm block's weights in backend memory (biases and LayerScale
 // may be null). The fused QKV weight is [3D, D]: queries, keys, values.

@@ -119,28 +119,7 @@ uint64_t Runtime::key(Region r, uint64_t a, uint64_t b) noexcept {
 }
 
 void Runtime::region(uint64_t k, const std::function<void()>& ops) {
-  struct Ctx {
-    Runtime* self;
-    const std::function<void()>* ops;
-    double before;
-    bool ran;
-  } ctx{this, &ops, flops, false};
-  Ctx* c = &ctx;  // captured alone: the std::function stores it without allocating
-  graphs->run(k, [c] {
-    c->self->flops = c->before;  // a failed recording counted too: start again
-    c->ran = true;
-    (*c->ops)();
-  });
-  auto it = region_flops.find(k);
-  if (ctx.ran) {
-    if (it == region_flops.end()) {
-      region_flops.emplace(k, flops - ctx.before);
-    } else {
-      it->second = flops - ctx.before;
-    }
-  } else {
-    flops = ctx.before + (it != region_flops.end() ? it->second : 0.0);
-  }
+  counted_region(*graphs, k, ops, flops, region_flops, k);
 }
 
 float Runtime::normal() {

@@ -759,7 +759,7 @@ void VisionEncoder::enqueue_layers(const float* px, int64_t B, int64_t h, int64_
                             eps};
     detail::mlp_sublayer(ops, L.pre, xm, buf, &next, last ? MatrixView(out_, M, D) : hm);
   }
-  last_flops_ = ops.flops + patch_flops;
+  last_flops_ += ops.flops + patch_flops;
 }
 
 VisionEncoder::Output VisionEncoder::run(const float* px, int64_t B, int64_t h, int64_t w) {
@@ -778,28 +778,15 @@ VisionEncoder::Output VisionEncoder::run(const float* px, int64_t B, int64_t h, 
     const float *px, *pos;
     const Rope* rope;
     int64_t B, h, w;
-    bool ran;
-  } region{this, px, pos, rope, B, h, w, false};
+  } region{this, px, pos, rope, B, h, w};
   const uint64_t shape[4] = {reinterpret_cast<uintptr_t>(px), static_cast<uint64_t>(B), static_cast<uint64_t>(h),
                              static_cast<uint64_t>(w)};
-  Region* r = &region;  // captured alone: the std::function stores it without allocating
-  graphs_->run(hash64(shape, sizeof(shape)), [r] {
-    r->ran = true;
-    r->self->enqueue_layers(r->px, r->B, r->h, r->w, r->pos, r->rope);
-  });
-  // The flops enqueue_layers counted for this shape, again when the graph
-  // was only replayed.
-  const uint64_t flop_key = hash64(shape + 1, sizeof(shape) - sizeof(shape[0]));
-  auto it = region_flops_.find(flop_key);
-  if (region.ran) {
-    if (it == region_flops_.end()) {
-      region_flops_.emplace(flop_key, last_flops_);
-    } else {
-      it->second = last_flops_;
-    }
-  } else {
-    last_flops_ = it != region_flops_.end() ? it->second : 0.0;
-  }
+  const Region* r = &region;  // captured alone: the std::function stores it without allocating
+  const std::function<void()> ops = [r] { r->self->enqueue_layers(r->px, r->B, r->h, r->w, r->pos, r->rope); };
+  // The flops enqueue_layers counts depend on the shape only, not the pixel buffer.
+  last_flops_ = 0;
+  detail::counted_region(*graphs_, hash64(shape, sizeof(shape)), ops, last_flops_, region_flops_,
+                         hash64(shape + 1, sizeof(shape) - sizeof(shape[0])));
 
   const float* result = out_;
   if (!backend_.host_memory()) {
