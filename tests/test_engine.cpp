@@ -493,3 +493,84 @@ TEST(BackendSeam, ByteBuffersHoldMasksOfAnySize) {
     EXPECT_EQ(b.data()[n - 1], 7);
   }
 }
+
+TEST(BackendSeam, HalfBuffersAreTwoBytesPerValueOnEveryBackend) {
+  std::vector<std::unique_ptr<pp::engine::Backend>> backends;
+  backends.push_back(pp::engine::make_cpu_backend(1));
+  backends.push_back(std::make_unique<pp::test::DeviceLikeBackend>(1));
+  for (auto& be : backends) {
+    for (int64_t n : {int64_t{1}, int64_t{5}, int64_t{4097}}) {
+      pp::engine::HalfBuffer h = be->allocate_fp16(n);
+      pp::engine::Bf16Buffer b = be->allocate_bf16(n);
+      ASSERT_NE(h.data(), nullptr) << be->name();
+      ASSERT_NE(b.data(), nullptr) << be->name();
+      EXPECT_EQ(h.size(), n);
+      EXPECT_EQ(b.size(), n);
+      std::vector<pp::engine::Bf16> src(static_cast<size_t>(n), pp::engine::to_bf16(-2.5f));
+      be->upload_bytes(b.data(), src.data(), src.size() * sizeof(pp::engine::Bf16));
+      EXPECT_EQ(pp::engine::to_float(b.data()[n - 1]), -2.5f) << be->name();
+    }
+    EXPECT_THROW(be->allocate_bf16(-1), pp::Error);
+  }
+}
+
+// The host conversions against their definition: every 16-bit pattern
+// converts to float and back unchanged, and every float converts to the
+// nearer of the two representable neighbours (ties to the even one).
+TEST(BackendSeam, HalfConversionsRoundToNearestEven) {
+  using pp::engine::Bf16;
+  using pp::engine::Fp16;
+  for (uint32_t bits = 0; bits <= 0xffffu; ++bits) {
+    const Fp16 h{static_cast<uint16_t>(bits)};
+    const Bf16 b{static_cast<uint16_t>(bits)};
+    const float fh = pp::engine::to_float(h), fb = pp::engine::to_float(b);
+    if (std::isnan(fh)) {
+      EXPECT_TRUE(std::isnan(pp::engine::to_float(pp::engine::to_fp16(fh)))) << bits;
+    } else {
+      ASSERT_EQ(pp::engine::to_fp16(fh).bits, bits) << fh;
+    }
+    if (std::isnan(fb)) {
+      EXPECT_TRUE(std::isnan(pp::engine::to_float(pp::engine::to_bf16(fb)))) << bits;
+    } else {
+      ASSERT_EQ(pp::engine::to_bf16(fb).bits, bits) << fb;
+    }
+  }
+  // Known values: ties, the largest half, overflow, subnormals.
+  const auto f16 = [](float x) { return pp::engine::to_float(pp::engine::to_fp16(x)); };
+  const auto bf = [](float x) { return pp::engine::to_float(pp::engine::to_bf16(x)); };
+  EXPECT_EQ(f16(1.0f + std::ldexp(1.0f, -11)), 1.0f);                           // tie -> even
+  EXPECT_EQ(f16(1.0f + 3 * std::ldexp(1.0f, -11)), 1.0f + std::ldexp(1.0f, -9));  // tie -> even
+  EXPECT_EQ(f16(65504.0f), 65504.0f);
+  EXPECT_EQ(f16(65519.0f), 65504.0f);
+  EXPECT_TRUE(std::isinf(f16(65520.0f)));
+  EXPECT_EQ(f16(std::ldexp(1.0f, -24)), std::ldexp(1.0f, -24));
+  EXPECT_EQ(f16(std::ldexp(1.0f, -25)), 0.0f);                        // tie -> zero
+  EXPECT_EQ(f16(1.5f * std::ldexp(1.0f, -25)), std::ldexp(1.0f, -24));
+  EXPECT_EQ(f16(-3 * std::ldexp(1.0f, -24)), -3 * std::ldexp(1.0f, -24));
+  EXPECT_EQ(bf(1.0f + std::ldexp(1.0f, -8)), 1.0f);
+  EXPECT_EQ(bf(1.0f + 3 * std::ldexp(1.0f, -8)), 1.0f + std::ldexp(1.0f, -6));
+  EXPECT_TRUE(std::isinf(bf(3.4028235e38f)));
+  EXPECT_TRUE(std::isinf(bf(INFINITY)) && bf(-INFINITY) < 0);
+  // Random floats of every magnitude: the result is a nearest neighbour.
+  uint32_t state = 12345u;
+  for (int i = 0; i < 200000; ++i) {
+    state = state * 1664525u + 1013904223u;
+    const float x = pp::engine::bits_float(state & 0xbfffffffu);  // |x| < 2: exponents up to 0
+    const float y = std::ldexp(x, static_cast<int>(state % 40u) - 26);
+    for (int kind = 0; kind < 2; ++kind) {
+      const float r = kind == 0 ? f16(y) : bf(y);
+      if (std::isinf(r)) continue;
+      // Its neighbours in magnitude (bits +- 1; NaN past the ends): y is no
+      // further from r than half the gap to the one on y's side.
+      const float next = kind == 0 ? pp::engine::to_float(Fp16{static_cast<uint16_t>(pp::engine::to_fp16(r).bits + 1)})
+                                   : pp::engine::to_float(Bf16{static_cast<uint16_t>(pp::engine::to_bf16(r).bits + 1)});
+      const float prev = kind == 0 ? pp::engine::to_float(Fp16{static_cast<uint16_t>(pp::engine::to_fp16(r).bits - 1)})
+                                   : pp::engine::to_float(Bf16{static_cast<uint16_t>(pp::engine::to_bf16(r).bits - 1)});
+      const double err = std::fabs(static_cast<double>(y) - r);
+      const float side = std::fabs(y) > std::fabs(r) ? next : prev;
+      if (!std::isnan(side) && !std::isinf(side)) {
+        EXPECT_LE(err, std::fabs(static_cast<double>(side) - r) / 2) << y;
+      }
+    }
+  }
+}

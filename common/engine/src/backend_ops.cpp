@@ -101,6 +101,21 @@ ByteBuffer Backend::allocate_bytes(int64_t n) {
   return ByteBuffer(reinterpret_cast<uint8_t*>(f.data()), n, std::move(owner));
 }
 
+namespace {
+// n values of T (2 bytes) carved from a float buffer that stays their owner.
+template <class T>
+TypedBuffer<T> from_floats(Backend& be, const char* op, int64_t n) {
+  static_assert(sizeof(T) == 2, "16-bit element types only");
+  if (n < 0) fail(op, "negative size " + std::to_string(n));
+  const Buffer f = be.allocate((n + 1) / 2);
+  auto owner = std::make_shared<Buffer>(f);
+  return TypedBuffer<T>(reinterpret_cast<T*>(f.data()), n, std::move(owner));
+}
+}  // namespace
+
+HalfBuffer Backend::allocate_fp16(int64_t n) { return from_floats<Fp16>(*this, "allocate_fp16", n); }
+Bf16Buffer Backend::allocate_bf16(int64_t n) { return from_floats<Bf16>(*this, "allocate_bf16", n); }
+
 void Backend::linear(ConstMatrixView x, ConstMatrixView w, const float* bias, MatrixView y, Activation act) {
   const char* op = "linear";
   check_view(op, "x", x);

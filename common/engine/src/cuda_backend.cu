@@ -661,6 +661,9 @@ class CudaBackendImpl final : public CudaBackend {
     return Buffer(p, n, std::move(owner));
   }
 
+  HalfBuffer allocate_fp16(int64_t n) override { return device_16<Fp16>("allocate_fp16", n); }
+  Bf16Buffer allocate_bf16(int64_t n) override { return device_16<Bf16>("allocate_bf16", n); }
+
   Buffer allocate_host(int64_t n) override {
     not_recording("allocate_host");
     DeviceScope ds(device_);
@@ -726,8 +729,7 @@ class CudaBackendImpl final : public CudaBackend {
     if (weights_.empty()) return;
     DeviceScope ds(device_);
     PP_CHECK(cudaStreamSynchronize(stream_));
-    for (auto& [w, c] : weights_) PP_CHECK(cudaFree(c.ptr));
-    weights_.clear();
+    weights_.clear();  // frees the copies (nothing queued reads them now)
     ++cache_epoch_;  // graphs recorded before read the freed copies
   }
 
@@ -953,14 +955,51 @@ class CudaBackendImpl final : public CudaBackend {
   }
   static constexpr size_t kCublasWorkspace = 32u << 20;  // the size cuBLAS recommends for Hopper
 
+  // A weight or an input in the reduced type of precision_: the buffer of
+  // that type is set, the other is empty. Freed with the last copy.
+  struct Reduced {
+    HalfBuffer fp16;
+    Bf16Buffer bf16;
+    void* data() const noexcept {
+      return fp16.data() != nullptr ? static_cast<void*>(fp16.data()) : static_cast<void*>(bf16.data());
+    }
+    int64_t size() const noexcept { return fp16.data() != nullptr ? fp16.size() : bf16.size(); }
+  };
   struct Cached {
-    void* ptr = nullptr;
+    Reduced copy;
     int64_t count = 0;
     uint64_t generation = 0;  // of the DeviceBuffer holding the weight (0: not one)
   };
 
   bool reduced() const noexcept { return precision_ == GemmPrecision::kFp16 || precision_ == GemmPrecision::kBf16; }
-  size_t reduced_bytes() const noexcept { return 2; }  // half and bfloat16
+
+  // Device memory for n values of a 16-bit type, freed with the last copy
+  // of the buffer (the deleter runs even when the control block cannot be
+  // allocated).
+  template <class T>
+  TypedBuffer<T> device_16(const char* what, int64_t n) {
+    static_assert(sizeof(T) == 2, "16-bit element types only");
+    not_recording(what);
+    if (n < 0) throw Error(std::string("cuda ") + what + ": negative size " + std::to_string(n));
+    DeviceScope ds(device_);
+    void* p = nullptr;
+    const size_t bytes = static_cast<size_t>(std::max<int64_t>(n, 1)) * sizeof(T);
+    const cudaError_t e = cudaMalloc(&p, bytes);
+    if (e != cudaSuccess) {
+      cudaGetLastError();
+      throw_cuda(e, (std::string(what) + ": cudaMalloc(" + std::to_string(bytes) + " bytes)").c_str());
+    }
+    return TypedBuffer<T>(static_cast<T*>(p), n, std::shared_ptr<void>(p, [](void* q) { cudaFree(q); }));
+  }
+  Reduced allocate_reduced(int64_t n) {
+    Reduced r;
+    if (precision_ == GemmPrecision::kFp16) {
+      r.fp16 = device_16<Fp16>("fp16 copy", n);
+    } else {
+      r.bf16 = device_16<Bf16>("bf16 copy", n);
+    }
+    return r;
+  }
 
   void init() {
     int count = 0;
@@ -991,11 +1030,8 @@ class CudaBackendImpl final : public CudaBackend {
     subscribed_ = false;
     DeviceScope ds(device_, true);
     if (stream_ != nullptr) cudaStreamSynchronize(stream_);
-    for (auto& [w, c] : weights_) cudaFree(c.ptr);
-    weights_.clear();
-    if (xconv_ != nullptr) cudaFree(xconv_);
-    xconv_ = nullptr;
-    for (void* p : retired_) cudaFree(p);
+    weights_.clear();  // the buffers' owners free the device memory
+    xconv_ = Reduced{};
     retired_.clear();
     if (handle_ != nullptr) cublasDestroy(handle_);
     handle_ = nullptr;
@@ -1017,24 +1053,19 @@ class CudaBackendImpl final : public CudaBackend {
   // graph was recorded the old one is kept until the backend goes (graphs
   // name it); before, it is freed after the work queued on it.
   void ensure_xconv(int64_t count) {
-    const size_t bytes = static_cast<size_t>(std::max<int64_t>(count, 0)) * reduced_bytes();
-    if (bytes <= xconv_bytes_) return;
+    if (count <= xconv_.size()) return;
     if (capturing_) {
-      throw Error("cuda linear: the converted-input scratch must grow to " + std::to_string(bytes) +
-                  " bytes, which allocates and cannot be recorded; run the sequence once eagerly first, or "
-                  "reserve_linear() at load");
+      throw Error("cuda linear: the converted-input scratch must grow to " + std::to_string(count) + " " +
+                  to_string(precision_) + " values, which allocates and cannot be recorded; run the sequence once "
+                  "eagerly first, or reserve_linear() at load");
     }
-    if (xconv_ != nullptr && !recorded_any_) {
+    if (xconv_.data() != nullptr && !recorded_any_) {
       PP_CHECK(cudaStreamSynchronize(stream_));  // queued products may still read it
-      PP_CHECK(cudaFree(xconv_));
-      xconv_ = nullptr;
-      xconv_bytes_ = 0;
+      xconv_ = Reduced{};                        // frees it
     }
-    void* p = nullptr;
-    PP_CHECK(cudaMalloc(&p, bytes));
-    if (xconv_ != nullptr) retired_.push_back(xconv_);
-    xconv_ = p;
-    xconv_bytes_ = bytes;
+    Reduced grown = allocate_reduced(count);
+    if (xconv_.data() != nullptr) retired_.push_back(std::move(xconv_));
+    xconv_ = std::move(grown);
   }
 
   // Drops the converted copies of weights whose DeviceBuffer was freed since
@@ -1049,24 +1080,24 @@ class CudaBackendImpl final : public CudaBackend {
       if (g != 0 && std::find(freed_now_.begin(), freed_now_.end(), g) != freed_now_.end()) {
         if (!synced) PP_CHECK(cudaStreamSynchronize(stream_));  // queued products may still read it
         synced = true;
-        PP_CHECK(cudaFree(it->second.ptr));
-        it = weights_.erase(it);
+        it = weights_.erase(it);  // frees the copy
       } else {
         ++it;
       }
     }
   }
 
+  // Fp16 / Bf16 hold the bits of CUDA's __half / __nv_bfloat16.
   template <class T>
-  void convert(const float* src, int64_t M, int64_t K, int64_t lds, void* dst) {
-    convert_kernel<T><<<row_grid(M, K), kRowThreads, 0, stream_>>>(src, M, K, lds, static_cast<T*>(dst));
+  void convert(const float* src, int64_t M, int64_t K, int64_t lds, T* dst) {
+    convert_kernel<T><<<row_grid(M, K), kRowThreads, 0, stream_>>>(src, M, K, lds, dst);
     PP_CHECK_LAUNCH("convert_kernel");
   }
-  void convert_reduced(const float* src, int64_t M, int64_t K, int64_t lds, void* dst) {
-    if (precision_ == GemmPrecision::kFp16) {
-      convert<__half>(src, M, K, lds, dst);
+  void convert_reduced(const float* src, int64_t M, int64_t K, int64_t lds, const Reduced& dst) {
+    if (dst.fp16.data() != nullptr) {
+      convert(src, M, K, lds, reinterpret_cast<__half*>(dst.fp16.data()));
     } else {
-      convert<__nv_bfloat16>(src, M, K, lds, dst);
+      convert(src, M, K, lds, reinterpret_cast<__nv_bfloat16*>(dst.bf16.data()));
     }
   }
 
@@ -1080,7 +1111,7 @@ class CudaBackendImpl final : public CudaBackend {
     const uint64_t generation = Allocations::get().generation(W);
     auto it = weights_.find(W);
     if (it != weights_.end() && it->second.count == count && it->second.generation == generation) {
-      return it->second.ptr;
+      return it->second.copy.data();
     }
     if (capturing_) {
       throw Error(std::string("cuda linear: weight [") + std::to_string(N) + ", " + std::to_string(K) + "] has no " +
@@ -1089,21 +1120,16 @@ class CudaBackendImpl final : public CudaBackend {
     }
     if (it != weights_.end()) {
       PP_CHECK(cudaStreamSynchronize(stream_));
-      PP_CHECK(cudaFree(it->second.ptr));
-      weights_.erase(it);
+      weights_.erase(it);  // frees the stale copy
     }
     Cached c;
     c.count = count;
     c.generation = generation;
-    PP_CHECK(cudaMalloc(&c.ptr, static_cast<size_t>(count) * reduced_bytes()));
-    try {
-      convert_reduced(W, N, K, K, c.ptr);
-    } catch (...) {
-      cudaFree(c.ptr);
-      throw;
-    }
-    weights_.emplace(W, c);
-    return c.ptr;
+    c.copy = allocate_reduced(count);
+    convert_reduced(W, N, K, K, c.copy);  // on failure c frees the copy
+    void* data = c.copy.data();
+    weights_.emplace(W, std::move(c));
+    return data;
   }
 
   // Row-major y[M,N] = x[M,K] W[N,K]^T as column-major y^T[N,M] = W x^T:
@@ -1123,7 +1149,8 @@ class CudaBackendImpl final : public CudaBackend {
     const void* Wr = reduced_weight(W, N, K);
     ensure_xconv(M * K);
     convert_reduced(x, M, K, ldx, xconv_);
-    PP_CHECK(cublasGemmEx(handle_, CUBLAS_OP_T, CUBLAS_OP_N, m, n, kk, &alpha, Wr, type, lda, xconv_, type, kk, &beta,
+    PP_CHECK(cublasGemmEx(handle_, CUBLAS_OP_T, CUBLAS_OP_N, m, n, kk, &alpha, Wr, type, lda, xconv_.data(), type, kk,
+                          &beta,
                           y, CUDA_R_32F, ldc, CUBLAS_COMPUTE_32F, CUBLAS_GEMM_DEFAULT));
   }
 
@@ -1145,9 +1172,8 @@ class CudaBackendImpl final : public CudaBackend {
   cudaStream_t stream_ = nullptr;
   cublasHandle_t handle_ = nullptr;
   void* workspace_ = nullptr;
-  void* xconv_ = nullptr;
-  size_t xconv_bytes_ = 0;
-  std::vector<void*> retired_;  // outgrown xconv_ buffers that graphs may name
+  Reduced xconv_;                 // the converted-input scratch
+  std::vector<Reduced> retired_;  // outgrown xconv_ buffers that graphs may name
   std::unordered_map<const float*, Cached> weights_;
   Allocations::Listener freed_;     // DeviceBuffers freed (reduced precisions: subscribed)
   std::vector<uint64_t> freed_now_;

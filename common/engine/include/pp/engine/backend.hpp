@@ -177,6 +177,11 @@ class Backend {
   /// Backend memory for n bytes (explicit attention masks). Call at load.
   /// The default takes it from allocate(), rounded up to whole floats.
   virtual ByteBuffer allocate_bytes(int64_t n);
+  /// Backend memory for n 16-bit values (reduced-precision copies of
+  /// weights and activations). Call at load. The defaults take it from
+  /// allocate(), rounded up to whole floats.
+  virtual HalfBuffer allocate_fp16(int64_t n);
+  virtual Bf16Buffer allocate_bf16(int64_t n);
   /// Host -> backend memory copy of n floats, after the work enqueued
   /// before it. Returns without waiting for the device: ordinary (pageable)
   /// `src_host` memory may be reused at once; page-locked memory (a CUDA

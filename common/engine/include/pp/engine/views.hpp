@@ -11,6 +11,8 @@
 #include <type_traits>
 #include <utility>
 
+#include "pp/engine/half.hpp"
+
 namespace pp::engine {
 
 /// rows x cols elements of backend memory, row-major, row i starting at
@@ -49,7 +51,9 @@ using ConstMatrixView = Matrix<const float>;
 /// Backend memory for size() elements of T (host memory for the CPU
 /// backend, device memory for CUDA), freed when the last copy of it goes.
 /// Contents are uninitialised. Float activations and weights are
-/// `Buffer`; byte arrays (explicit attention masks) are `ByteBuffer`.
+/// `Buffer`; 16-bit copies are `HalfBuffer` (IEEE half) or `Bf16Buffer`
+/// (bfloat16; pp/engine/half.hpp); byte arrays (explicit attention masks)
+/// are `ByteBuffer`.
 template <class T>
 class TypedBuffer {
  public:
@@ -66,6 +70,8 @@ class TypedBuffer {
 };
 
 using Buffer = TypedBuffer<float>;
+using HalfBuffer = TypedBuffer<Fp16>;
+using Bf16Buffer = TypedBuffer<Bf16>;
 using ByteBuffer = TypedBuffer<uint8_t>;
 
 }  // namespace pp::engine
