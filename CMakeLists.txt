@@ -2,7 +2,7 @@ cmake_minimum_required(VERSION 3.22)
 project(patch_policy VERSION 0.1.0 LANGUAGES C CXX)
 
 # ---------------------------------------------------------------- options
-option(PP_NATIVE "Compile for this CPU (-march=native); the benchmark build turns it on" OFF)
+option(PP_PORTABLE "Compile for any x86-64 CPU (packages for other machines) instead of for this one (-march=native, the default)" OFF)
 option(PP_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(PP_FASTDDS_INTEROP "Build the Fast DDS interoperability check when fastddsgen and Fast DDS are installed" ON)
 option(PP_WERROR "Treat warnings as errors" OFF)
@@ -82,8 +82,14 @@ target_compile_options(pp_warnings INTERFACE "$<$<COMPILE_LANGUAGE:CXX>:-Wall;-W
 if(PP_WERROR)
   target_compile_options(pp_warnings INTERFACE "$<$<COMPILE_LANGUAGE:CXX>:-Werror>")
 endif()
-if(PP_NATIVE)
-  add_compile_options(-march=native)
+# The default build is for the CPU it runs on: the engine's own kernels
+# (attention, norms, activations, conversions) use AVX-512 where the host has
+# it, so the README's build is the benchmark build. PP_PORTABLE=ON builds for
+# the x86-64 baseline instead (a package run elsewhere): OpenBLAS and oneDNN
+# still pick their kernels at run time, our own code is then 1.3-1.6x slower
+# (BENCHMARKS.md). nvcc takes the flag for its host compiler.
+if(NOT PP_PORTABLE)
+  add_compile_options("$<$<COMPILE_LANGUAGE:C,CXX>:-march=native>" "$<$<COMPILE_LANGUAGE:CUDA>:-Xcompiler=-march=native>")
 endif()
 
 # Sanitizer builds (docs/SAFETY.md, "Sanitizers"): PP_SANITIZE=address,undefined

@@ -8,7 +8,7 @@
 #
 # Each per-second window after the first is one observation; the table holds
 # the median over all windows of all rounds of each window's p50 and p99.
-# Builds the benchmark (-march=native) in build-bench/ when needed.
+# Builds the benchmark in build/ (the default build, -march=native) when needed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DUR=${1:-5}
@@ -16,10 +16,10 @@ ROUNDS=${2:-3}
 SIZES=(393216 786432 2097152)
 DOMAIN=${PP_BENCH_DOMAIN:-211}
 export CYCLONEDDS_URI="file://$PWD/deploy/dds/loopback.xml"
-BENCH="${PP_DDS_BENCH:-build-bench/tools/pp_dds_bench}"  # PP_DDS_BENCH: the binary of another build
+BENCH="${PP_DDS_BENCH:-build/tools/pp_dds_bench}"  # PP_DDS_BENCH: the binary of another build
 if [ ! -x "$BENCH" ]; then
-  cmake -S . -B build-bench -DCMAKE_BUILD_TYPE=Release -DPP_NATIVE=ON -DPP_BUILD_TESTS=OFF >/dev/null
-  cmake --build build-bench -j"$(nproc)" --target pp_dds_bench >/dev/null
+  cmake -S . -B build -DCMAKE_BUILD_TYPE=Release >/dev/null
+  cmake --build build -j"$(nproc)" --target pp_dds_bench >/dev/null
 fi
 command -v ddsperf >/dev/null || { echo "ddsperf not found (Debian package cyclonedds-tools)"; exit 1; }
 tmp=$(mktemp -d)

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # ViT encoder latency of the paper's five encoders (DINOv2 ViT-S/14, WebSSL
 # ViT-L/14, DINOv3 ViT-S/16+, SigLIP 2 B/16, V-JEPA 2 ViT-L/16, at 224): our
-# CPU backend (pp_bench_encoder, -march=native build) next to PyTorch eager on
+# CPU backend (pp_bench_encoder, the default build) next to PyTorch eager on
 # the same machine, same shapes, same batch sizes and thread counts, in one
 # run. The PyTorch half needs Debian's
 # python3-torch and, for its BLAS, libopenblas0-pthread (the reference BLAS
@@ -13,18 +13,18 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ITERS=${1:-20}
 MODELS=${2:-vits,vitl,dinov3,siglip,vjepa2}
-if [ ! -x build-bench/tools/pp_bench_encoder ]; then
-  cmake -S . -B build-bench -DCMAKE_BUILD_TYPE=Release -DPP_NATIVE=ON -DPP_BUILD_TESTS=OFF >/dev/null
+if [ ! -x build/tools/pp_bench_encoder ]; then
+  cmake -S . -B build -DCMAKE_BUILD_TYPE=Release >/dev/null
 fi
-cmake --build build-bench -j"$(nproc)" --target pp_bench_encoder >/dev/null
+cmake --build build -j"$(nproc)" --target pp_bench_encoder >/dev/null
 # This workplace sets OPENBLAS_CORETYPE=Haswell / OPENBLAS_L2_SIZE for old
 # OpenBLAS builds; they force AVX2 kernels. Both sides run without them (the
 # parity tests pass either way with Debian 12's OpenBLAS 0.3.21); ours is also
 # shown with them, as the tests and CI run.
 echo "== ours (pp_bench_encoder: single-threaded OpenBLAS sgemm inside our OpenMP regions, float32), OPENBLAS_* unset"
-env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE build-bench/tools/pp_bench_encoder --iters "$ITERS" --models "$MODELS"
+env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE build/tools/pp_bench_encoder --iters "$ITERS" --models "$MODELS"
 echo "== ours with the environment as set here (OPENBLAS_CORETYPE=${OPENBLAS_CORETYPE:-unset})"
-build-bench/tools/pp_bench_encoder --iters "$ITERS" --models vits
+build/tools/pp_bench_encoder --iters "$ITERS" --models vits
 if /usr/bin/python3 -c "import torch" 2>/dev/null; then
   # PyTorch allocates every activation afresh; with glibc malloc the large
   # ones are mmap'ed and first-touch page faults (expensive in this VM) cost

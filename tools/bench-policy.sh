@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Policy inference latency: our CPU backend (pp_bench_policy, -march=native
-# build) next to PyTorch eager running the reference implementation of the
+# Policy inference latency: our CPU backend (pp_bench_policy, the default build:
+# -march=native) next to PyTorch eager running the reference implementation of the
 # same network on the same checkpoints and inputs, in one run. The PyTorch
 # half needs Debian's python3-torch (and libopenblas0-pthread for a fast
 # BLAS); CI does not run this.
@@ -10,15 +10,15 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ITERS=${1:-10}
 TORCH_ITERS=${2:-3}
-if [ ! -x build-bench/tools/pp_bench_policy ]; then
-  cmake -S . -B build-bench -DCMAKE_BUILD_TYPE=Release -DPP_NATIVE=ON -DPP_BUILD_TESTS=OFF >/dev/null
+if [ ! -x build/tools/pp_bench_policy ]; then
+  cmake -S . -B build -DCMAKE_BUILD_TYPE=Release >/dev/null
 fi
-cmake --build build-bench -j"$(nproc)" --target pp_bench_policy >/dev/null
+cmake --build build -j"$(nproc)" --target pp_bench_policy >/dev/null
 KEEP=$(mktemp -d /tmp/pp-bench-policy.XXXXXX)
 trap 'rm -rf "$KEEP"' EXIT
 # OPENBLAS_CORETYPE=Haswell (set on this workplace) forces AVX2 kernels: both sides run without it.
 echo "== ours (pp_bench_policy, float32), OPENBLAS_* unset"
-env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE build-bench/tools/pp_bench_policy --iters "$ITERS" --keep "$KEEP"
+env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE build/tools/pp_bench_policy --iters "$ITERS" --keep "$KEEP"
 if /usr/bin/python3 -c "import torch" 2>/dev/null; then
   # PyTorch allocates every activation afresh; with glibc malloc the large ones
   # are mmap'ed and first-touch page faults (expensive in this VM) cost 2-7x.
