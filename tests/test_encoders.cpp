@@ -119,6 +119,18 @@ TEST(CudaEncoders, Bf16WithinTolerance) {
   run_all_on(*be, 5e-2);
 }
 
+// The same fixtures on the CPU backend at precision bf16 (oneDNN products,
+// float32 elsewhere; skipped where the CPU has no native bf16), within the
+// CUDA bf16 tolerance: 5e-2 absolute on these layer-normed outputs
+// (measured on the development VM: at most 0.018 over every family and
+// output; the DINOv2 goldens of test_engine.cpp 0.018).
+TEST(CpuBf16Encoders, EveryFamilyWithinTolerance) {
+  std::string why;
+  if (!pp::engine::cpu_bf16_supported(&why)) GTEST_SKIP() << "no native bf16 here: " << why;
+  auto be = pp::engine::make_cpu_backend(2, pp::engine::GemmPrecision::kBf16);
+  run_all_on(*be, 5e-2);
+}
+
 TEST(Encoders, ConfigsAndFingerprints) {
   auto backend = pp::engine::make_cpu_backend(1);
   struct Want {

@@ -7,6 +7,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <random>
 #include <regex>
 
 #include "pp/engine/backend.hpp"
@@ -77,7 +78,7 @@ void run_golden_case(const std::string& name, pp::engine::Backend* on = nullptr,
   for (int64_t d = 0; d < 3; ++d) {
     double s = 0;
     for (int64_t t = 0; t < out.patches; ++t) s += patches.data()[t * out.dim + d];
-    EXPECT_NEAR(out.pooled[d], s / static_cast<double>(out.patches), 1e-4);
+    EXPECT_NEAR(out.pooled[d], s / static_cast<double>(out.patches), tol);
   }
 }
 
@@ -95,6 +96,21 @@ TEST(CudaEncoders, Dinov2GoldensFp32AndBf16) {
     const double tol = prec == pp::engine::GemmPrecision::kFp32 ? 1e-4 : 5e-2;
     for (const char* c : {"dinov2_tiny_hubinterp", "dinov2_tiny_sizeinterp", "dinov2_tiny_reg4", "dinov2_tiny_swiglu"})
       run_golden_case(c, be.get(), tol);
+  }
+}
+
+// The CPU backend at precision bf16 (oneDNN; skipped, saying why, where the
+// CPU has no native bf16). Products: max |bf16 - fp32| <= 2e-2 x max(1,
+// max |fp32|), as the CUDA bf16 products (8 significant bits per operand,
+// float32 accumulation). Encoders: 5e-2 absolute on the layer-normed tokens.
+TEST(CpuBf16, Dinov2GoldensWithinTolerance) {
+  std::string why;
+  if (!pp::engine::cpu_bf16_supported(&why)) GTEST_SKIP() << "no native bf16 here: " << why;
+  for (int threads : {1, 2}) {
+    auto be = pp::engine::make_cpu_backend(threads, pp::engine::GemmPrecision::kBf16);
+    for (const char* c : {"dinov2_tiny_hubinterp", "dinov2_tiny_sizeinterp", "dinov2_tiny_reg4", "dinov2_tiny_swiglu"})
+      run_golden_case(c, be.get(), 5e-2);
+    EXPECT_FALSE(be->kernel_info().empty());
   }
 }
 
@@ -492,6 +508,122 @@ TEST(BackendSeam, ByteBuffersHoldMasksOfAnySize) {
     be->upload_bytes(b.data(), src.data(), src.size());
     EXPECT_EQ(b.data()[n - 1], 7);
   }
+}
+
+namespace bf16_test {
+using pp::engine::Activation;
+using pp::engine::ConstMatrixView;
+using pp::engine::MatrixView;
+
+std::vector<float> uniform(int64_t n, uint32_t seed, float lo = -1.0f, float hi = 1.0f) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> d(lo, hi);
+  std::vector<float> v(static_cast<size_t>(n));
+  for (auto& x : v) x = d(rng);
+  return v;
+}
+
+// y = act(x W^T + b) on `be` with W (and b) in its memory, x and y views of
+// row stride K + xpad and N + ypad; returns y (the padding must stay 7).
+std::vector<float> product(pp::engine::Backend& be, int64_t M, int64_t K, int64_t N, int64_t xpad, int64_t ypad,
+                           bool bias, Activation act, uint32_t seed) {
+  const auto x = uniform(M * (K + xpad), seed), w = uniform(N * K, seed + 1, -0.2f, 0.2f), b = uniform(N, seed + 2);
+  pp::engine::Buffer dw = be.allocate(N * K), db = be.allocate(N);
+  be.upload(dw.data(), w.data(), N * K);
+  be.upload(db.data(), b.data(), N);
+  std::vector<float> y(static_cast<size_t>(M * (N + ypad)), 7.0f);
+  be.linear(ConstMatrixView(x.data(), M, K, K + xpad), ConstMatrixView(dw.data(), N, K), bias ? db.data() : nullptr,
+            MatrixView(y.data(), M, N, N + ypad), act);
+  return y;
+}
+}  // namespace bf16_test
+
+TEST(CpuBf16, ProductsWithinToleranceOfFp32WithStridesBiasAndEveryActivation) {
+  using namespace bf16_test;
+  std::string why;
+  if (!pp::engine::cpu_bf16_supported(&why)) GTEST_SKIP() << "no native bf16 here: " << why;
+  struct C {
+    int64_t M, K, N, xpad, ypad;
+  };
+  for (int threads : {1, 2}) {
+    auto ref = pp::engine::make_cpu_backend(threads);
+    auto be = pp::engine::make_cpu_backend(threads, pp::engine::GemmPrecision::kBf16);
+    EXPECT_EQ(be->precision(), pp::engine::GemmPrecision::kBf16);
+    EXPECT_TRUE(be->converts_weights());
+    uint32_t seed = 100;
+    double worst = 0.0;
+    for (const C c : {C{257, 384, 1152, 0, 0}, C{1, 384, 384, 0, 0}, C{600, 64, 96, 3, 5}, C{7, 13, 5, 2, 1}}) {
+      for (Activation a : {Activation::kNone, Activation::kGeluExact, Activation::kGeluTanh, Activation::kRelu,
+                           Activation::kSilu, Activation::kMish}) {
+        for (bool bias : {true, false}) {
+          seed += 10;
+          const auto want = product(*ref, c.M, c.K, c.N, c.xpad, c.ypad, bias, a, seed);
+          const auto got = product(*be, c.M, c.K, c.N, c.xpad, c.ypad, bias, a, seed);
+          double scale = 1.0, err = 0.0;
+          bool pad_kept = true;
+          for (int64_t i = 0; i < c.M; ++i) {
+            for (int64_t j = 0; j < c.N + c.ypad; ++j) {
+              const size_t at = static_cast<size_t>(i * (c.N + c.ypad) + j);
+              if (j >= c.N) {
+                pad_kept = pad_kept && got[at] == 7.0f;
+                continue;
+              }
+              scale = std::max(scale, static_cast<double>(std::fabs(want[at])));
+              err = std::max(err, static_cast<double>(std::fabs(want[at] - got[at])));
+            }
+          }
+          const std::string what = "M " + std::to_string(c.M) + " K " + std::to_string(c.K) + " N " +
+                                   std::to_string(c.N) + " " + pp::engine::to_string(a) + (bias ? " bias" : "") +
+                                   " threads " + std::to_string(threads);
+          EXPECT_LE(err, 2e-2 * scale) << what;
+          worst = std::max(worst, err / scale);
+          EXPECT_GT(err, 0.0) << what << ": identical to fp32, so not computed in bf16";
+          EXPECT_TRUE(pad_kept) << what << ": wrote past the view's columns";
+        }
+      }
+      // oneDNN's brgemm kernels serve the ViT shapes (the first case).
+      if (c.M == 257) EXPECT_NE(be->kernel_info().find("brg"), std::string::npos) << be->kernel_info();
+    }
+    std::printf("[ bf16 ] %d thread(s): worst max |bf16 - fp32| / max(1, max |fp32|) = %.2e (kernel of the last: %s)\n",
+                threads, worst, be->kernel_info().c_str());
+  }
+}
+
+TEST(CpuBf16, WeightsOutsideBackendMemoryAreMultipliedInFp32AndFreedOnesArePackedAnew) {
+  using namespace bf16_test;
+  std::string why;
+  if (!pp::engine::cpu_bf16_supported(&why)) GTEST_SKIP() << "no native bf16 here: " << why;
+  auto ref = pp::engine::make_cpu_backend(1);
+  auto be = pp::engine::make_cpu_backend(1, pp::engine::GemmPrecision::kBf16);
+  const int64_t M = 33, K = 64, N = 48;
+  const auto x = uniform(M * K, 1), w1 = uniform(N * K, 2), w2 = uniform(N * K, 3);
+  std::vector<float> want(M * N), got(M * N);
+  // A host array the backend did not allocate: float32, bit for bit.
+  ref->linear(ConstMatrixView(x.data(), M, K), ConstMatrixView(w1.data(), N, K), nullptr, MatrixView(want.data(), M, N));
+  be->linear(ConstMatrixView(x.data(), M, K), ConstMatrixView(w1.data(), N, K), nullptr, MatrixView(got.data(), M, N));
+  EXPECT_EQ(want, got);
+  // A weight freed and another allocated (the allocator tends to hand the
+  // same address out again): the new values are used, never a stale copy.
+  const float* first = nullptr;
+  for (const auto* w : {&w1, &w2}) {
+    pp::engine::Buffer dw = be->allocate(N * K);
+    if (first == nullptr) first = dw.data();
+    be->upload(dw.data(), w->data(), N * K);
+    be->linear(ConstMatrixView(x.data(), M, K), ConstMatrixView(dw.data(), N, K), nullptr, MatrixView(got.data(), M, N));
+    ref->linear(ConstMatrixView(x.data(), M, K), ConstMatrixView(w->data(), N, K), nullptr, MatrixView(want.data(), M, N));
+    double err = 0.0;
+    for (size_t i = 0; i < want.size(); ++i) err = std::max(err, static_cast<double>(std::fabs(want[i] - got[i])));
+    EXPECT_LE(err, 2e-2 * 8.0) << (w == &w1 ? "first weight" : "second weight, same address: ") << (dw.data() == first);
+    EXPECT_GT(err, 0.0);
+  }
+  // Precisions the CPU has not, named.
+  const std::string e = error_of([] { pp::engine::make_cpu_backend(1, pp::engine::GemmPrecision::kTf32); });
+  EXPECT_NE(e.find("precision \"tf32\" is not a cpu precision (fp32 or bf16)"), std::string::npos) << e;
+  const std::string c = error_of([] { pp::engine::make_backend("cpu", 0, 1, "fp16", "encoder."); });
+  EXPECT_NE(c.find("encoder.precision: the cpu backend computes in \"fp32\" or \"bf16\", got \"fp16\""),
+            std::string::npos)
+      << c;
+  EXPECT_NO_THROW(pp::engine::make_backend("cpu", 0, 1, "bf16", "encoder."));
 }
 
 TEST(BackendSeam, HalfBuffersAreTwoBytesPerValueOnEveryBackend) {

@@ -125,6 +125,24 @@ TEST(CudaPolicy, Bf16WithinTolerance) {
   for (const char* name : kAllPolicyFixtures) expect_parity_on(name, *be, 5e-2f, true);
 }
 
+// Every fixture on the CPU backend at precision bf16 (skipped where the CPU
+// has no native bf16), with the reference's VQ-BeT codes injected. Per head
+// (max |action - reference| measured on the development VM, AVX-512 BF16):
+// VQ-BeT within 5e-2, the CUDA bf16 tolerance (measured 0.008-0.021);
+// Diffusion Policy within 1e-1: its sampler feeds each step's rounding into
+// the next (DDIM-10 measured 0.047, DDPM-100 0.002, pooled DDIM 0.017).
+TEST(CpuBf16Policy, EveryFixtureWithinItsHeadsToleranceWithTheReferenceCodes) {
+  std::string why;
+  if (!pp::engine::cpu_bf16_supported(&why)) GTEST_SKIP() << "no native bf16 here: " << why;
+  for (int threads : {1, 2}) {
+    auto be = pp::engine::make_cpu_backend(threads, pp::engine::GemmPrecision::kBf16);
+    for (const char* name : kAllPolicyFixtures) {
+      const bool diffusion = std::string(name).rfind("diffusion", 0) == 0;
+      expect_parity_on(name, *be, diffusion ? 1e-1f : 5e-2f, true);
+    }
+  }
+}
+
 // A copy of a golden checkpoint whose config.json text is edited.
 std::string edited(const std::string& name, const std::string& from, const std::string& to) {
   const std::string dst = pp::test::temp_dir() + "/ckpt";

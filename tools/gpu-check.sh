@@ -117,7 +117,7 @@ if ! ls "$CUDA_HOME"/lib64/libcublas.so* "$CUDA_HOME"/targets/*/lib/libcublas.so
   fi
 fi
 
-COMMON=(-DCMAKE_BUILD_TYPE=Release -DPP_CUDA=ON -DPP_NATIVE=ON "-DCMAKE_CUDA_ARCHITECTURES=$ARCHS"
+COMMON=(-DCMAKE_BUILD_TYPE=Release -DPP_CUDA=ON "-DCMAKE_CUDA_ARCHITECTURES=$ARCHS"
   -DCMAKE_CUDA_COMPILER="$NVCC" -DPP_FASTDDS_INTEROP=OFF "${CUBLAS_ARGS[@]}")
 
 configure() {  # dir, extra args...
@@ -162,7 +162,7 @@ if [ -z "$MODE" ]; then
     P=$DEPS/root/usr
     A=$(ls -d "$P"/lib/*-linux-gnu | head -1)
     # Runtime libraries only where the system has none (never shadow its own).
-    for so in libgfortran.so.5 libquadmath.so.0 libxxhash.so.0; do
+    for so in libgfortran.so.5 libquadmath.so.0 libxxhash.so.0 libdnnl.so.2 libOpenCL.so.1; do
       if ! ldconfig -p | grep -q "$so"; then
         ln -sf "$(readlink -f "$A/$so")" "$DEPS/libs/$so" 2> /dev/null || true
       fi

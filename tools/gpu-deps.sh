@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Fetches, on this Debian 12 machine, the few packages that the engine-only
 # build of tools/gpu-check.sh needs and a GPU host's image may lack (Eigen,
-# nlohmann-json, OpenBLAS (OpenMP build), xxHash, GoogleTest), as .deb files
+# nlohmann-json, OpenBLAS (OpenMP build), xxHash, GoogleTest, oneDNN), as .deb files
 # into .gpu-deps/ (ignored by git through .git/info/exclude). gpu-check.sh
 # unpacks them into its build folder (never into /) when it finds them:
 # carry `.gpu-deps` along with the working tree to the GPU host.
@@ -11,7 +11,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PACKAGES=(libeigen3-dev nlohmann-json3-dev libopenblas-openmp-dev libopenblas0-openmp libgfortran5 libquadmath0
-  libxxhash-dev libxxhash0 libgtest-dev)
+  libxxhash-dev libxxhash0 libgtest-dev libdnnl-dev libdnnl2 ocl-icd-libopencl1)
 
 if [ -d .git ] && ! grep -qx '/.gpu-deps/' .git/info/exclude 2>/dev/null; then
   echo '/.gpu-deps/' >> .git/info/exclude

@@ -15,6 +15,8 @@ PACKAGES=(
   libprotobuf-dev protobuf-compiler libspdlog-dev libxxhash-dev
   # inference engine: GEMM, JSON headers of safetensors and config.json
   libeigen3-dev libopenblas-openmp-dev nlohmann-json3-dev
+  # bf16 products on AMX (the CPU backend's precision "bf16"): oneDNN matmul
+  libdnnl-dev
   # camera sources: OpenCV capture (V4L2, files, GStreamer/RTSP) and image codecs
   libopencv-core-dev libopencv-imgproc-dev libopencv-imgcodecs-dev libopencv-videoio-dev
   # the simulated cell: MuJoCo (C API), offscreen rendering with EGL (Mesa's

@@ -5,6 +5,7 @@
 find_package(Eigen3 REQUIRED NO_MODULE)
 find_package(OpenMP REQUIRED COMPONENTS CXX)  # CXX only: newer CMake would also probe CUDA
 find_package(nlohmann_json REQUIRED)
+find_package(dnnl CONFIG REQUIRED)  # oneDNN (Debian libdnnl-dev): the CPU backend's bf16 products
 # OpenBLAS built with OpenMP (Debian libopenblas-openmp-dev), so its threads
 # are our OpenMP threads; pinned by path: the pthread build is the default
 # alternative and would oversubscribe the cores.
@@ -14,17 +15,23 @@ find_library(PP_OPENBLAS_LIB openblas PATHS /usr/lib/x86_64-linux-gnu/openblas-o
   /usr/lib/aarch64-linux-gnu/openblas-openmp NO_DEFAULT_PATH REQUIRED)
 
 add_library(pp_engine STATIC src/tensor.cpp src/safetensors.cpp src/json_config.cpp src/interpolate.cpp
-  src/backend_ops.cpp src/cpu_backend.cpp src/backend_select.cpp src/image_resize.cpp src/graph_cache.cpp)
+  src/backend_ops.cpp src/cpu_backend.cpp src/cpu_bf16.cpp src/backend_select.cpp src/image_resize.cpp
+  src/graph_cache.cpp)
 add_library(pp::engine ALIAS pp_engine)
 # The host reference of the image kernels must not fuse multiply-adds (GCC
 # contracts by default in C++, also in ISO mode, when -march=native offers
 # FMA): the kernels round every product and sum, and the GPU tests compare
 # the two bit for bit.
 set_source_files_properties(src/image_resize.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
+# GCC 12 warns "'__Y' may be used uninitialized" inside its own AVX-512
+# intrinsics header when Eigen's packet code is inlined there (-march=native
+# on an AVX-512 host); the value is written by the intrinsic, so the warning
+# is a false positive of that header and is silenced for this file only.
+set_source_files_properties(src/cpu_backend.cpp PROPERTIES COMPILE_OPTIONS -Wno-maybe-uninitialized)
 target_include_directories(pp_engine PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_include_directories(pp_engine PRIVATE ${PP_OPENBLAS_INCLUDE})
 target_link_libraries(pp_engine PUBLIC pp::util OpenMP::OpenMP_CXX ${PP_OPENBLAS_LIB}
-  PRIVATE Eigen3::Eigen nlohmann_json::nlohmann_json pp::warnings)
+  PRIVATE Eigen3::Eigen nlohmann_json::nlohmann_json DNNL::dnnl pp::warnings)
 # GraphCache logs a failed recording with spdlog; the engine-only build (no
 # spdlog there, PP_ENGINE_ONLY) writes that line to stderr instead.
 if(TARGET spdlog::spdlog)

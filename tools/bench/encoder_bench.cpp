@@ -109,6 +109,7 @@ int main(int argc, char** argv) {
                   static_cast<long long>(c.batch), c.threads, med, p90,
                   model.last_run_flops() / 1e9 / (med / 1e3),
                   static_cast<long long>(model.graphs().graphs()));
+      if (!backend->kernel_info().empty()) std::printf("  (products: %s)\n", backend->kernel_info().c_str());
       if (graphs != 0 && !model.graphs().active() && model.graphs().reason() != "the backend has no graphs") {
         std::printf("  (graphs not used: %s)\n", model.graphs().reason().c_str());
       }

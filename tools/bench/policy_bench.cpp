@@ -113,6 +113,7 @@ int main(int argc, char** argv) {
         std::printf("%-18s %7lld %6s %10.3f %10.3f %9.2f %9.2f %8.0f %6lld\n", c.name.c_str(),
                     static_cast<long long>(T * P), t.c_str(), med, p90, gf, dense, gf / (med / 1e3),
                     static_cast<long long>(policy.graphs().graphs()));
+        if (!backend->kernel_info().empty()) std::printf("  (products: %s)\n", backend->kernel_info().c_str());
         if (graphs != 0 && !policy.graphs().active() && policy.graphs().reason() != "the backend has no graphs") {
           std::printf("  (graphs not used: %s)\n", policy.graphs().reason().c_str());
         }

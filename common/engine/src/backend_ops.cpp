@@ -93,6 +93,16 @@ bool parse_activation(std::string_view name, Activation& out) noexcept {
   return false;
 }
 
+const char* to_string(GemmPrecision p) noexcept {
+  switch (p) {
+    case GemmPrecision::kFp32: return "fp32";
+    case GemmPrecision::kTf32: return "tf32";
+    case GemmPrecision::kFp16: return "fp16";
+    case GemmPrecision::kBf16: return "bf16";
+  }
+  return "?";
+}
+
 ByteBuffer Backend::allocate_bytes(int64_t n) {
   if (n < 0) fail("allocate_bytes", "negative size " + std::to_string(n));
   const Buffer f = allocate((n + 3) / 4);

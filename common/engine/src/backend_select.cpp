@@ -9,10 +9,17 @@ namespace pp::engine {
 std::unique_ptr<Backend> make_backend(const std::string& kind, int device, int threads, const std::string& precision,
                                       const std::string& prefix) {
   if (kind == "cpu") {
-    if (precision != "fp32") {
-      throw ConfigError(prefix + "precision: the cpu backend computes in \"fp32\", got \"" + precision + "\"");
+    if (precision == "fp32") return make_cpu_backend(threads);
+    if (precision == "bf16") {
+      std::string why;
+      if (!cpu_bf16_supported(&why)) {
+        throw ConfigError(prefix + "precision: \"bf16\" asked for on the cpu backend, but " + why +
+                          "; use \"fp32\" on this host");
+      }
+      return make_cpu_backend(threads, GemmPrecision::kBf16);
     }
-    return make_cpu_backend(threads);
+    throw ConfigError(prefix + "precision: the cpu backend computes in \"fp32\" or \"bf16\", got \"" + precision +
+                      "\"");
   }
   if (kind == "cuda") {
     const std::pair<const char*, GemmPrecision> kinds[] = {{"fp32", GemmPrecision::kFp32},

@@ -1,6 +1,7 @@
 // CPU implementation of the backend seam: OpenBLAS sgemm (its OpenMP build,
-// single-threaded inside our OpenMP parallel regions) for every product,
-// Eigen array code (vectorised erf/exp/tanh) and OpenMP loops for the rest.
+// single-threaded inside our OpenMP parallel regions) for every float32
+// product, oneDNN matmul for the bf16 ones (cpu_bf16.hpp), Eigen array code
+// (vectorised erf/exp/tanh) and OpenMP loops for the rest.
 
 #include <cblas.h>
 #include <omp.h>
@@ -14,6 +15,8 @@
 #include <limits>
 #include <vector>
 
+#include "allocations.hpp"
+#include "cpu_bf16.hpp"
 #include "pp/engine/backend.hpp"
 #include "pp/util/error.hpp"
 
@@ -47,7 +50,17 @@ void activate_span(float* p, int64_t n, Activation act) {
 
 class CpuBackend final : public Backend {
  public:
-  explicit CpuBackend(int threads) : threads_(threads > 0 ? threads : omp_get_num_procs()) {
+  CpuBackend(int threads, GemmPrecision precision)
+      : threads_(threads > 0 ? threads : omp_get_num_procs()), precision_(precision) {
+    if (precision_ != GemmPrecision::kFp32 && precision_ != GemmPrecision::kBf16) {
+      throw Error(std::string("make_cpu_backend: precision \"") + to_string(precision_) +
+                  "\" is not a cpu precision (fp32 or bf16)");
+    }
+    if (precision_ == GemmPrecision::kBf16) {
+      std::string why;
+      if (!detail::Bf16Products::native(&why)) throw Error("make_cpu_backend: bf16: " + why);
+      bf16_ = std::make_unique<detail::Bf16Products>();
+    }
     // OpenBLAS always runs single-threaded: we parallelise around it (its
     // threaded GEMM mallocs per call). openblas_set_num_threads also sets the
     // OpenMP thread count, so ours is set after it.
@@ -56,6 +69,9 @@ class CpuBackend final : public Backend {
     Eigen::setNbThreads(threads_);
   }
   const char* name() const noexcept override { return "cpu"; }
+  GemmPrecision precision() const noexcept override { return precision_; }
+  bool converts_weights() const noexcept override { return bf16_ != nullptr; }
+  std::string kernel_info() const override { return bf16_ ? bf16_->kernel() : std::string(); }
 
   // Runs fn(i) for i in [0, n) on our threads. With one thread no OpenMP
   // region is entered at all: libgomp allocates a team for every region of
@@ -78,7 +94,19 @@ class CpuBackend final : public Backend {
     const size_t bytes = (static_cast<size_t>(n > 0 ? n : 1) * sizeof(float) + 63) / 64 * 64;
     void* p = std::aligned_alloc(64, bytes);
     if (p == nullptr) throw Error("cpu backend: cannot allocate " + std::to_string(bytes) + " bytes");
-    return Buffer(static_cast<float*>(p), n, std::shared_ptr<void>(p, std::free));
+    // Registered (at load, not per inference) so that the bf16 weight cache
+    // can follow the lifetime of the weights it packs.
+    detail::Allocations::get().add(p, bytes);
+    return Buffer(static_cast<float*>(p), n, std::shared_ptr<void>(p, [](void* q) {
+                    detail::Allocations::get().remove(q);
+                    std::free(q);
+                  }));
+  }
+  void prepare_weight(const float* W, int64_t N, int64_t K) override {
+    if (bf16_) bf16_->prepare(W, N, K);
+  }
+  void reserve_linear(int64_t max_rows, int64_t max_k) override {
+    if (bf16_) bf16_->reserve(max_rows, max_k);
   }
   void upload(float* dst, const float* src_host, int64_t n) override {
     if (n > 0 && dst != src_host) std::memcpy(dst, src_host, static_cast<size_t>(n) * sizeof(float));
@@ -107,6 +135,9 @@ class CpuBackend final : public Backend {
   }
   void gemm_bias_act(const float* x, int64_t M, int64_t K, int64_t ldx, const float* W, const float* b, int64_t N,
                      float* y, int64_t ldy, Activation act) {
+    // bf16: weights in backend memory (every model weight, place_weight);
+    // any other weight is multiplied in float32 below.
+    if (bf16_ && bf16_->linear(x, M, K, ldx, W, b, N, y, ldy, act)) return;
     // y = x W^T with OpenBLAS sgemm (~140 GFLOPS per core here against
     // Eigen's ~85 on these shapes). We split the output columns (= weight
     // rows) across our OpenMP threads and each runs sgemm single-threaded
@@ -339,12 +370,18 @@ class CpuBackend final : public Backend {
 
  private:
   int threads_;
+  GemmPrecision precision_;
+  std::unique_ptr<detail::Bf16Products> bf16_;  // precision bf16
   size_t scratch_per_thread_ = 0;
   std::vector<float> scratch_;
 };
 
 }  // namespace
 
-std::unique_ptr<Backend> make_cpu_backend(int threads) { return std::make_unique<CpuBackend>(threads); }
+std::unique_ptr<Backend> make_cpu_backend(int threads, GemmPrecision precision) {
+  return std::make_unique<CpuBackend>(threads, precision);
+}
+
+bool cpu_bf16_supported(std::string* why) { return detail::Bf16Products::native(why); }
 
 }  // namespace pp::engine

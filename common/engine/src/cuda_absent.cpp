@@ -22,16 +22,6 @@ bool cuda_available(std::string* why, int /*device*/) {
   return false;
 }
 
-const char* to_string(GemmPrecision p) noexcept {
-  switch (p) {
-    case GemmPrecision::kFp32: return "fp32";
-    case GemmPrecision::kTf32: return "tf32";
-    case GemmPrecision::kFp16: return "fp16";
-    case GemmPrecision::kBf16: return "bf16";
-  }
-  return "?";
-}
-
 std::unique_ptr<CudaBackend> make_cuda_backend(int, GemmPrecision) { absent("make_cuda_backend"); }
 
 DeviceBuffer::DeviceBuffer(int64_t) { absent("DeviceBuffer"); }

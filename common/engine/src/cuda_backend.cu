@@ -47,6 +47,7 @@
 #include <utility>
 #include <vector>
 
+#include "allocations.hpp"
 #include "cuda_device_scope.cuh"
 #include "pp/engine/cuda_backend.hpp"
 #include "pp/util/error.hpp"
@@ -58,6 +59,8 @@
 namespace pp::engine {
 
 namespace {
+
+using detail::Allocations;
 
 // ------------------------------------------------------------------ errors
 
@@ -85,68 +88,8 @@ int to_int(int64_t v, const char* what) {
 
 // DeviceScope: src/cuda_device_scope.cuh (shared with the image kernels).
 
-// ------------------------------------------------------------------ allocations
-// Every live DeviceBuffer with a generation number, so that the weight cache
-// of the fp16/bf16 paths can tell a weight from a new allocation that
-// reuses its address (cudaMalloc hands freed addresses out again), and
-// learns which buffers were freed, to drop their converted copies.
-class Allocations {
- public:
-  // A weight cache's inbox: generations of the buffers freed since it last looked.
-  struct Listener {
-    std::vector<uint64_t> freed;
-  };
-  static Allocations& get() {
-    static Allocations a;
-    return a;
-  }
-  void add(const void* p, size_t bytes) {
-    std::lock_guard<std::mutex> lock(mu_);
-    live_[reinterpret_cast<uintptr_t>(p)] = {bytes, next_++};
-  }
-  void remove(const void* p) {
-    std::lock_guard<std::mutex> lock(mu_);
-    auto it = live_.find(reinterpret_cast<uintptr_t>(p));
-    if (it == live_.end()) return;
-    for (Listener* l : listeners_) l->freed.push_back(it->second.generation);
-    live_.erase(it);
-  }
-  void subscribe(Listener* l) {
-    std::lock_guard<std::mutex> lock(mu_);
-    listeners_.push_back(l);
-  }
-  void unsubscribe(Listener* l) noexcept {
-    std::lock_guard<std::mutex> lock(mu_);
-    listeners_.erase(std::remove(listeners_.begin(), listeners_.end(), l), listeners_.end());
-  }
-  // Swaps the generations freed since the last call into `out` (cleared
-  // first); no allocation when nothing was freed.
-  void take_freed(Listener* l, std::vector<uint64_t>& out) {
-    out.clear();
-    std::lock_guard<std::mutex> lock(mu_);
-    if (!l->freed.empty()) out.swap(l->freed);
-  }
-  // Generation of the live DeviceBuffer holding p, 0 when none does (memory
-  // allocated otherwise). No allocation.
-  uint64_t generation(const void* p) {
-    const uintptr_t a = reinterpret_cast<uintptr_t>(p);
-    std::lock_guard<std::mutex> lock(mu_);
-    auto it = live_.upper_bound(a);
-    if (it == live_.begin()) return 0;
-    --it;
-    return a < it->first + it->second.bytes ? it->second.generation : 0;
-  }
-
- private:
-  struct Entry {
-    size_t bytes;
-    uint64_t generation;
-  };
-  std::mutex mu_;
-  std::map<uintptr_t, Entry> live_;
-  std::vector<Listener*> listeners_;
-  uint64_t next_ = 1;
-};
+// Allocations (src/allocations.hpp): every live DeviceBuffer with a
+// generation number, for the weight cache of the fp16/bf16 paths.
 
 // ------------------------------------------------------------------ graphs
 
@@ -644,6 +587,7 @@ class CudaBackendImpl final : public CudaBackend {
   int threads() const noexcept override { return 1; }
   int device() const noexcept override { return device_; }
   GemmPrecision precision() const noexcept override { return precision_; }
+  bool converts_weights() const noexcept override { return reduced(); }
   void* stream() const noexcept override { return stream_; }
 
   void synchronize() override {
@@ -1224,16 +1168,6 @@ bool cuda_available(std::string* why, int device) {
   }
   if (why != nullptr) why->clear();
   return true;
-}
-
-const char* to_string(GemmPrecision p) noexcept {
-  switch (p) {
-    case GemmPrecision::kFp32: return "fp32";
-    case GemmPrecision::kTf32: return "tf32";
-    case GemmPrecision::kFp16: return "fp16";
-    case GemmPrecision::kBf16: return "bf16";
-  }
-  return "?";
 }
 
 std::unique_ptr<CudaBackend> make_cuda_backend(int device, GemmPrecision precision) {

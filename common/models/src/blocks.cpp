@@ -11,7 +11,9 @@ using engine::MatrixView;
 
 const float* place_weight(engine::Backend& be, std::vector<engine::Buffer>& store, engine::Tensor& t) {
   if (t.empty()) return nullptr;
-  if (be.host_memory()) return t.data();
+  // Host-memory backends read the tensor in place, unless they keep
+  // converted copies of weights, which they can only do for their own memory.
+  if (be.host_memory() && !be.converts_weights()) return t.data();
   engine::Buffer b = be.allocate(t.size());
   be.upload(b.data(), t.data(), t.size());
   t = engine::Tensor();

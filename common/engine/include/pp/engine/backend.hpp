@@ -160,11 +160,33 @@ struct ImageBatch {
   int64_t width = 0;
 };
 
+/// Precision of the products inside linear() and patch_embed(); every other
+/// operator (attention included) computes in float32.
+enum class GemmPrecision {
+  kFp32,  ///< IEEE float32 products (CPU: OpenBLAS sgemm; cuBLAS CUBLAS_COMPUTE_32F, no tensor-core rounding)
+  kTf32,  ///< CUDA: float32 operands rounded to TF32 on the tensor cores, float32 accumulation
+  kFp16,  ///< CUDA: operands converted to half, float32 accumulation and output
+  kBf16,  ///< operands converted to bfloat16, float32 accumulation and output (CPU: oneDNN, CUDA: cuBLAS)
+};
+const char* to_string(GemmPrecision p) noexcept;
+
 class Backend {
  public:
   virtual ~Backend() = default;
   virtual const char* name() const noexcept = 0;
   virtual int threads() const noexcept = 0;
+  /// The precision of this backend's products (fp32 unless made otherwise).
+  virtual GemmPrecision precision() const noexcept { return GemmPrecision::kFp32; }
+  /// True when the backend keeps its own converted copies of weights (the
+  /// reduced precisions), which it can only do for weights in its own
+  /// memory (allocate(): it follows their lifetime, so a freed weight's copy
+  /// is dropped). Model code then places weights there also on host-memory
+  /// backends (blocks.hpp, place_weight).
+  virtual bool converts_weights() const noexcept { return false; }
+  /// The library kernel of the products where a library picks it at run
+  /// time for this CPU (the CPU's bf16 products: oneDNN's name, e.g.
+  /// "brg:avx512_core_amx_bf16", after the first product); empty otherwise.
+  virtual std::string kernel_info() const { return {}; }
 
   /// True when backend memory is host memory (the CPU backend): model code
   /// may then use host arrays as operands directly and skip the copies.
@@ -341,12 +363,23 @@ class Backend {
 
 /// The CPU backend (OpenBLAS sgemm, Eigen array code, OpenMP). `threads`
 /// <= 0: one per core. It sets the process's OpenMP thread count (and keeps
-/// OpenBLAS single-threaded inside it). After warm-up its operators allocate
-/// nothing, on one thread or several (tests/test_engine.cpp, Allocation).
-std::unique_ptr<Backend> make_cpu_backend(int threads = 0);
+/// OpenBLAS single-threaded inside it). After warm-up its fp32 operators
+/// allocate nothing, on one thread or several (tests/test_engine.cpp,
+/// Allocation).
+///
+/// `precision` kFp32 or kBf16. bf16: the products of weights in backend
+/// memory run on oneDNN's matmul with bf16 operands (weights packed once
+/// into the kernel's layout, the input rounded to bf16 per product) and
+/// float32 accumulation, bias and activation; everything else stays float32.
+/// It needs a CPU that multiplies bf16 natively (AVX-512 BF16 or AMX):
+/// without, it throws pp::Error saying so (bf16_supported()). Other
+/// precisions throw pp::Error.
+std::unique_ptr<Backend> make_cpu_backend(int threads = 0, GemmPrecision precision = GemmPrecision::kFp32);
+/// Whether make_cpu_backend can make a bf16 backend here; `why` says why not.
+bool cpu_bf16_supported(std::string* why = nullptr);
 
-/// The backend a service config names: "cpu" (`threads`; precision must be
-/// "fp32") or "cuda" (`device`; precision "fp32", "tf32", "fp16" or "bf16",
+/// The backend a service config names: "cpu" (`threads`; precision "fp32"
+/// or "bf16") or "cuda" (`device`; precision "fp32", "tf32", "fp16" or "bf16",
 /// see cuda_backend.hpp). Throws pp::ConfigError naming `<prefix>backend` or
 /// `<prefix>precision` with what was expected and given, and saying why when
 /// CUDA is asked for but not usable here.

@@ -52,21 +52,12 @@ namespace pp::engine {
 /// without CUDA". Never throws.
 bool cuda_available(std::string* why = nullptr, int device = 0);
 
-/// Precision of the products inside linear() and patch_embed(); every other
-/// operator (attention included) computes in float32.
-enum class GemmPrecision {
-  kFp32,  ///< IEEE float32 products (cuBLAS CUBLAS_COMPUTE_32F, no tensor-core rounding)
-  kTf32,  ///< float32 operands rounded to TF32 on the tensor cores, float32 accumulation
-  kFp16,  ///< operands converted to half, float32 accumulation and output
-  kBf16,  ///< operands converted to bfloat16, float32 accumulation and output
-};
-const char* to_string(GemmPrecision p) noexcept;
+// GemmPrecision: pp/engine/backend.hpp (the CPU backend has fp32 and bf16).
 
 /// A Backend on one CUDA device, plus what a caller of it needs beyond the seam.
 class CudaBackend : public Backend {
  public:
   virtual int device() const noexcept = 0;
-  virtual GemmPrecision precision() const noexcept = 0;
   /// The backend's stream, as a cudaStream_t (void* keeps CUDA headers out).
   virtual void* stream() const noexcept = 0;
 

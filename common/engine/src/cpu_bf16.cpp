@@ -1,0 +1,268 @@
+// Bf16Products (cpu_bf16.hpp): bf16 products of the CPU backend on oneDNN.
+
+#include "cpu_bf16.hpp"
+
+#include <omp.h>
+
+#include <oneapi/dnnl/dnnl.hpp>
+#if defined(__AVX512BF16__) && defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+#include <algorithm>
+#include <cstring>
+#include <unordered_map>
+#include <vector>
+
+#include "allocations.hpp"
+#include "pp/engine/half.hpp"
+#include "pp/util/error.hpp"
+
+namespace pp::engine::detail {
+
+namespace {
+
+using dt = dnnl::memory::data_type;
+using dims = dnnl::memory::dims;
+
+// dst[M, K] (dense) = bf16(src[M, K] with row stride lds), rows split over
+// the threads (none started for one: see CpuBackend::parallel_for).
+void convert_rows(const float* src, int64_t M, int64_t K, int64_t lds, Bf16* dst) {
+  auto row = [&](int64_t i) {
+    const float* s = src + i * lds;
+    Bf16* d = dst + i * K;
+    int64_t j = 0;
+#if defined(__AVX512BF16__) && defined(__AVX512F__)
+    for (; j + 16 <= K; j += 16) {
+      const __m256bh h = _mm512_cvtneps_pbh(_mm512_loadu_ps(s + j));  // round to nearest even
+      std::memcpy(static_cast<void*>(d + j), &h, sizeof h);
+    }
+#endif
+    for (; j < K; ++j) d[j] = to_bf16(s[j]);
+  };
+  const int threads = omp_get_max_threads();
+  if (threads <= 1 || M * K < 32768) {
+    for (int64_t i = 0; i < M; ++i) row(i);
+    return;
+  }
+#pragma omp parallel for schedule(static)
+  for (int64_t i = 0; i < M; ++i) row(i);
+}
+
+// The eltwise post-op of an activation; false for kNone.
+bool post_op_of(Activation act, dnnl::algorithm& alg, float& alpha) {
+  alpha = 0.0f;
+  switch (act) {
+    case Activation::kNone: return false;
+    case Activation::kGeluExact: alg = dnnl::algorithm::eltwise_gelu_erf; return true;
+    case Activation::kGeluTanh: alg = dnnl::algorithm::eltwise_gelu_tanh; return true;
+    case Activation::kRelu: alg = dnnl::algorithm::eltwise_relu; return true;
+    case Activation::kSilu:
+      alg = dnnl::algorithm::eltwise_swish;  // x * sigmoid(alpha x)
+      alpha = 1.0f;
+      return true;
+    case Activation::kMish: alg = dnnl::algorithm::eltwise_mish; return true;
+  }
+  return false;
+}
+
+struct ShapeKey {
+  int64_t M, N, K, ldy;
+  bool bias;
+  Activation act;
+  bool operator==(const ShapeKey& o) const noexcept {
+    return M == o.M && N == o.N && K == o.K && ldy == o.ldy && bias == o.bias && act == o.act;
+  }
+};
+struct ShapeHash {
+  size_t operator()(const ShapeKey& k) const noexcept {
+    uint64_t h = 1469598103934665603ull;
+    for (uint64_t v : {static_cast<uint64_t>(k.M), static_cast<uint64_t>(k.N), static_cast<uint64_t>(k.K),
+                       static_cast<uint64_t>(k.ldy), static_cast<uint64_t>(k.bias), static_cast<uint64_t>(k.act)}) {
+      h = (h ^ v) * 1099511628211ull;
+    }
+    return static_cast<size_t>(h);
+  }
+};
+
+}  // namespace
+
+struct Bf16Products::Impl {
+  dnnl::engine eng{dnnl::engine::kind::cpu, 0};
+  dnnl::stream strm{eng};
+
+  // A weight packed for the kernels of its (N, K), cached by pointer.
+  struct Packed {
+    dnnl::memory mem;
+    dnnl::memory::desc desc;
+    int64_t N = 0, K = 0;
+    uint64_t generation = 0;
+  };
+  std::unordered_map<const float*, Packed> weights;
+  Allocations::Listener freed;
+  std::vector<uint64_t> freed_now;
+
+  // One primitive per shape, with its argument memories (their data
+  // handles are set per call: no memory object is created after warm-up).
+  struct Prim {
+    dnnl::matmul mm;
+    dnnl::memory::desc weights_desc;
+    std::unordered_map<int, dnnl::memory> args;
+  };
+  std::unordered_map<ShapeKey, Prim, ShapeHash> prims;
+
+  std::vector<Bf16> xconv;  // the converted input
+  std::vector<uint8_t> scratch;
+  std::string kernel;
+
+  Impl() { Allocations::get().subscribe(&freed); }
+  ~Impl() { Allocations::get().unsubscribe(&freed); }
+
+  void evict_freed() {
+    Allocations::get().take_freed(&freed, freed_now);
+    if (freed_now.empty()) return;
+    for (auto it = weights.begin(); it != weights.end();) {
+      if (std::find(freed_now.begin(), freed_now.end(), it->second.generation) != freed_now.end()) {
+        it = weights.erase(it);
+      } else {
+        ++it;
+      }
+    }
+  }
+
+  // The layout the kernels of (N, K) take their weights in (oneDNN's
+  // brgemm picks it from N and K, not M; a primitive of another M whose
+  // layout differed would repack, see weight_for).
+  dnnl::memory::desc preferred_layout(int64_t N, int64_t K) {
+    const dnnl::memory::desc src({16, K}, dt::bf16, dnnl::memory::format_tag::ab);
+    const dnnl::memory::desc wei({K, N}, dt::bf16, dnnl::memory::format_tag::any);
+    const dnnl::memory::desc dst({16, N}, dt::f32, dnnl::memory::format_tag::ab);
+    return dnnl::matmul::primitive_desc(dnnl::matmul::desc(src, wei, dst), eng).weights_desc();
+  }
+
+  // W [N, K] (row-major: the matmul's weights [K, N] with strides {1, K})
+  // packed into `layout`.
+  dnnl::memory pack(const float* W, int64_t N, int64_t K, const dnnl::memory::desc& layout) {
+    const dnnl::memory::desc plain({K, N}, dt::f32, dims{1, K});
+    dnnl::memory src(plain, eng, const_cast<float*>(W));
+    dnnl::memory dst(layout, eng);
+    dnnl::reorder(src, dst).execute(strm, src, dst);
+    strm.wait();
+    return dst;
+  }
+
+  // The packed copy of W in `layout`: cached when W lies in backend memory,
+  // nullptr otherwise.
+  const Packed* weight_for(const float* W, int64_t N, int64_t K, const dnnl::memory::desc* layout) {
+    evict_freed();
+    const uint64_t generation = Allocations::get().generation(W);
+    if (generation == 0) return nullptr;
+    auto it = weights.find(W);
+    if (it != weights.end() && it->second.N == N && it->second.K == K && it->second.generation == generation &&
+        (layout == nullptr || it->second.desc == *layout)) {
+      return &it->second;
+    }
+    Packed p;
+    p.N = N;
+    p.K = K;
+    p.generation = generation;
+    p.desc = layout != nullptr ? *layout : preferred_layout(N, K);
+    p.mem = pack(W, N, K, p.desc);
+    weights[W] = std::move(p);
+    return &weights[W];
+  }
+
+  Prim& prim_for(const ShapeKey& k) {
+    auto it = prims.find(k);
+    if (it != prims.end()) return it->second;
+    const dnnl::memory::desc src({k.M, k.K}, dt::bf16, dnnl::memory::format_tag::ab);
+    const dnnl::memory::desc wei({k.K, k.N}, dt::bf16, dnnl::memory::format_tag::any);
+    const dnnl::memory::desc bias({1, k.N}, dt::f32, dnnl::memory::format_tag::ab);
+    const dnnl::memory::desc dst({k.M, k.N}, dt::f32, dims{k.ldy, 1});
+    dnnl::primitive_attr attr;
+    attr.set_scratchpad_mode(dnnl::scratchpad_mode::user);
+    dnnl::algorithm alg{};
+    float alpha = 0.0f;
+    if (post_op_of(k.act, alg, alpha)) {
+      dnnl::post_ops po;
+      po.append_eltwise(1.0f, alg, alpha, 0.0f);
+      attr.set_post_ops(po);
+    }
+    const auto desc = k.bias ? dnnl::matmul::desc(src, wei, bias, dst) : dnnl::matmul::desc(src, wei, dst);
+    dnnl::matmul::primitive_desc pd(desc, attr, eng);
+    kernel = pd.impl_info_str();
+    Prim p;
+    p.mm = dnnl::matmul(pd);
+    p.weights_desc = pd.weights_desc();
+    const size_t need = pd.scratchpad_desc().get_size();
+    if (need > scratch.size()) {
+      scratch.resize(need);
+      for (auto& [key, other] : prims) other.args.at(DNNL_ARG_SCRATCHPAD).set_data_handle(scratch.data());
+    }
+    p.args[DNNL_ARG_SRC] = dnnl::memory(pd.src_desc(), eng, DNNL_MEMORY_NONE);
+    p.args[DNNL_ARG_WEIGHTS] = dnnl::memory(pd.weights_desc(), eng, DNNL_MEMORY_NONE);
+    p.args[DNNL_ARG_DST] = dnnl::memory(pd.dst_desc(), eng, DNNL_MEMORY_NONE);
+    if (k.bias) p.args[DNNL_ARG_BIAS] = dnnl::memory(bias, eng, DNNL_MEMORY_NONE);
+    p.args[DNNL_ARG_SCRATCHPAD] = dnnl::memory(pd.scratchpad_desc(), eng, scratch.data());
+    return prims.emplace(k, std::move(p)).first->second;
+  }
+};
+
+Bf16Products::Bf16Products() : impl_(std::make_unique<Impl>()) {}
+Bf16Products::~Bf16Products() = default;
+
+bool Bf16Products::native(std::string* why) {
+  const int isa = static_cast<int>(dnnl::get_effective_cpu_isa());
+  const int need = static_cast<int>(dnnl_cpu_isa_avx512_core_bf16);
+  if ((isa & need) == need) return true;
+  if (why != nullptr) {
+    *why = "oneDNN finds no AVX-512 BF16 or AMX on this CPU (effective ISA 0x" + [&] {
+      char b[16];
+      std::snprintf(b, sizeof b, "%x", static_cast<unsigned>(isa));
+      return std::string(b);
+    }() + "); bf16 would be emulated, slower than float32";
+  }
+  return false;
+}
+
+bool Bf16Products::prepare(const float* W, int64_t N, int64_t K) {
+  try {
+    return impl_->weight_for(W, N, K, nullptr) != nullptr;
+  } catch (const dnnl::error& e) {
+    throw Error(std::string("cpu bf16: packing weight [") + std::to_string(N) + ", " + std::to_string(K) +
+                "] failed: " + e.what());
+  }
+}
+
+void Bf16Products::reserve(int64_t max_rows, int64_t max_k) {
+  const size_t need = static_cast<size_t>(std::max<int64_t>(max_rows, 0) * std::max<int64_t>(max_k, 0));
+  if (need > impl_->xconv.size()) impl_->xconv.resize(need);
+}
+
+bool Bf16Products::linear(const float* x, int64_t M, int64_t K, int64_t ldx, const float* W, const float* b,
+                          int64_t N, float* y, int64_t ldy, Activation act) {
+  Impl& m = *impl_;
+  try {
+    const ShapeKey key{M, N, K, ldy, b != nullptr, act};
+    auto found = m.prims.find(key);
+    Impl::Prim& p = found != m.prims.end() ? found->second : m.prim_for(key);
+    const Impl::Packed* w = m.weight_for(W, N, K, &p.weights_desc);
+    if (w == nullptr) return false;
+    reserve(M, K);
+    convert_rows(x, M, K, ldx, m.xconv.data());
+    p.args.at(DNNL_ARG_SRC).set_data_handle(m.xconv.data());
+    p.args.at(DNNL_ARG_WEIGHTS).set_data_handle(w->mem.get_data_handle());
+    p.args.at(DNNL_ARG_DST).set_data_handle(y);
+    if (b != nullptr) p.args.at(DNNL_ARG_BIAS).set_data_handle(const_cast<float*>(b));
+    p.mm.execute(m.strm, p.args);
+    m.strm.wait();
+    return true;
+  } catch (const dnnl::error& e) {
+    throw Error(std::string("cpu bf16 linear [") + std::to_string(M) + " x " + std::to_string(K) + "] x [" +
+                std::to_string(N) + " x " + std::to_string(K) + "]^T: oneDNN failed: " + e.what());
+  }
+}
+
+std::string Bf16Products::kernel() const { return impl_->kernel; }
+size_t Bf16Products::cached_weights() const noexcept { return impl_->weights.size(); }
+
+}  // namespace pp::engine::detail
