@@ -343,6 +343,31 @@ void expect_no_allocations(int threads) {
   EXPECT_TRUE(std::isfinite(sink));
 }
 
+// At precision bf16 the products run on oneDNN 2.6, whose execute() builds
+// its argument map on the heap (a few nodes per product, no buffer): the
+// per-frame count is not zero but fixed, the same in every frame.
+TEST(Allocation, Bf16FramesAllocateTheSameSmallCountEveryFrame) {
+  std::string why;
+  if (!pp::engine::cpu_bf16_supported(&why)) GTEST_SKIP() << "no native bf16 here: " << why;
+  for (int threads : {1, 2}) {
+    auto backend = pp::engine::make_cpu_backend(threads, pp::engine::GemmPrecision::kBf16);
+    pp::models::VitOptions opt;
+    opt.max_batch = 2;
+    pp::models::VisionEncoder model(golden_dir() + "/dinov2_tiny_reg4", opt, *backend);
+    std::vector<float> pixels(2 * 3 * 224 * 224, 0.25f);
+    for (int i = 0; i < 3; ++i) model.forward(pixels.data(), 2, 224, 224);
+    uint64_t counts[2];
+    for (uint64_t& c : counts) {
+      pp::test::AllocCounter::start();
+      for (int i = 0; i < 10; ++i) model.forward(pixels.data(), 2, 224, 224);
+      c = pp::test::AllocCounter::stop();
+    }
+    EXPECT_EQ(counts[0], counts[1]) << threads << " thread(s)";
+    std::printf("[ bf16 ] %d thread(s): %llu heap allocations per frame (oneDNN's argument maps)\n", threads,
+                static_cast<unsigned long long>(counts[0] / 10));
+  }
+}
+
 TEST(Allocation, PerFramePathAllocatesNothingAfterWarmUp) {
   expect_no_allocations(2);
   expect_no_allocations(1);

@@ -223,13 +223,15 @@ int main(int argc, char** argv) {
     pp::Args args(argc, argv,
                   {"duration-s", "encoder-model", "policy-checkpoint", "views", "rate-hz", "run-dir", "domain",
                    "partition", "cyclone", "world", "producer", "time", "episodes", "seed", "video", "episode-s", "record",
-                   "image-size"},
+                   "image-size", "precision"},
                   {"help", "quiet", "real-robot-policy"});
     if (args.has("help")) {
       std::printf(
           "usage: pp_loopback_demo [--duration-s 20] [--encoder-model HF_DIR] [--policy-checkpoint DIR] [--views 1]\n"
-          "                        [--rate-hz 5] [--run-dir DIR] [--real-robot-policy] [--quiet]\n"
+          "                        [--rate-hz 5] [--run-dir DIR] [--real-robot-policy] [--precision fp32|bf16] [--quiet]\n"
           "  --real-robot-policy   a random policy in the paper's real-robot trunk/head shapes (else a light one)\n"
+          "  --precision P         the encoder's and the trunk's products: fp32 (default) or bf16 (a CPU with\n"
+          "                        AVX-512 BF16 or AMX)\n"
           "       pp_loopback_demo --world push_cube|pick_place|stack [--producer expert|policy] [--episodes 5]\n"
           "                        [--seed 0] [--time simulated|realtime] [--video FILE.mp4] [--episode-s S] [--run-dir DIR]\n"
           "                        [--record DIR] [--image-size 224]\n"
@@ -281,6 +283,10 @@ int main(int argc, char** argv) {
     lo.policy_dir = policy;
     lo.views = views;
     lo.rate_hz = rate;
+    lo.precision = args.get("precision", "fp32");
+    if (lo.precision != "fp32" && lo.precision != "bf16") {
+      throw pp::ConfigError("--precision: expected fp32 or bf16, got \"" + lo.precision + "\"");
+    }
     lo.domain_id = dds.domain_id;
     lo.partition = args.has("partition") ? dds.partition : "demo-" + std::to_string(getpid());
     lo.cyclone_config = dds.cyclone_config;

@@ -79,7 +79,8 @@ std::string write_loopback_deployment(const std::string& run_dir, const Loopback
   }
   write(run_dir + "/camera_encoder.pbtxt",
         "identity { service_id: \"camera_encoder\" cell_id: \"cell0\" }\nlog { level: \"warn\" }\n" + cams +
-            "encoder { model_dir: \"" + o.encoder_dir + "\" threads: 1 }\nrate_hz: " + std::to_string(o.rate_hz) +
+            "encoder { model_dir: \"" + o.encoder_dir + "\" threads: 1 precision: \"" + o.precision +
+            "\" }\nrate_hz: " + std::to_string(o.rate_hz) +
             "\nstatus_period_s: 0.5\n");
   std::string more;
   for (const auto& [enc, ckpt] : o.more_policies) {
@@ -89,7 +90,8 @@ std::string write_loopback_deployment(const std::string& run_dir, const Loopback
   write(run_dir + "/policy_trunk.pbtxt",
         "identity { service_id: \"policy_trunk\" cell_id: \"cell0\" }\nlog { level: \"warn\" }\n"
         "policies { encoder_id: \"" + encoder_id + "\" checkpoint_dir: \"" + o.policy_dir +
-            "\" }\n" + more + "threads: 1\nargmax: true\nmax_feature_age_ms: 2000\nmax_state_age_ms: 2000\nstatus_period_s: 0.5\n"
+            "\" }\n" + more + "threads: 1\nprecision: \"" + o.precision +
+            "\"\nargmax: true\nmax_feature_age_ms: 2000\nmax_state_age_ms: 2000\nstatus_period_s: 0.5\n"
             "chunk_deadline_ms: " + std::to_string(std::min(500.0, o.chunk_deadline_ms)) +
             "\nchunk_lease_ms: " + std::to_string(std::min(1000.0, o.chunk_lease_ms)) + "\n");
   write(run_dir + "/franka_bridge.pbtxt",

@@ -32,6 +32,9 @@ struct LoopbackOptions {
   uint32_t domain_id = 0;
   std::string partition, cyclone_config;
   double chunk_deadline_ms = 2000, chunk_lease_ms = 3000, max_chunk_age_ms = 2000;
+  /// Precision of the camera-encoder's and the policy-trunk's products on
+  /// their CPU backends: "fp32" or "bf16" (engine::make_backend).
+  std::string precision = "fp32";
   /// More policies for the trunk's registry: {encoder folder, checkpoint} (hot swaps).
   std::vector<std::pair<std::string, std::string>> more_policies;
 };
