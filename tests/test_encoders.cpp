@@ -122,8 +122,8 @@ TEST(CudaEncoders, Bf16WithinTolerance) {
 // The same fixtures on the CPU backend at precision bf16 (oneDNN products,
 // float32 elsewhere; skipped where the CPU has no native bf16), within the
 // CUDA bf16 tolerance: 5e-2 absolute on these layer-normed outputs
-// (measured on the development VM: at most 0.018 over every family and
-// output; the DINOv2 goldens of test_engine.cpp 0.018).
+// (measured on the development VM: at most 0.020 over every family and
+// output; the DINOv2 goldens of test_engine.cpp 0.019).
 TEST(CpuBf16Encoders, EveryFamilyWithinTolerance) {
   std::string why;
   if (!pp::engine::cpu_bf16_supported(&why)) GTEST_SKIP() << "no native bf16 here: " << why;

@@ -614,6 +614,62 @@ TEST(CpuBf16, ProductsWithinToleranceOfFp32WithStridesBiasAndEveryActivation) {
   }
 }
 
+// Attention at bf16 (its two products on oneDNN, softmax in float32) against
+// the float32 backend: every mask kind, a batch of sequences, q/k/v read in
+// place from a fused [tokens, 3 x width] projection, queries fewer than keys
+// (a query offset), 1 and 2 threads. Within 2e-2 of these unit-scale outputs
+// (the test prints the worst it measured).
+TEST(CpuBf16, AttentionWithinToleranceOfFp32ForEveryMask) {
+  using namespace bf16_test;
+  using Kind = pp::engine::AttentionMask::Kind;
+  std::string why;
+  if (!pp::engine::cpu_bf16_supported(&why)) GTEST_SKIP() << "no native bf16 here: " << why;
+  const int64_t B = 2, T = 24, H = 3, hd = 16, D = H * hd;
+  const auto qkv = uniform(B * T * 3 * D, 77, -2.0f, 2.0f);
+  std::vector<uint8_t> allowed(static_cast<size_t>(T * T));
+  for (int64_t i = 0; i < T; ++i)
+    for (int64_t j = 0; j < T; ++j) allowed[static_cast<size_t>(i * T + j)] = (i + 2 * j) % 3 != 0 || j == 0;
+  double worst = 0.0;
+  for (int threads : {1, 2}) {
+    auto ref = pp::engine::make_cpu_backend(threads);
+    auto be = pp::engine::make_cpu_backend(threads, pp::engine::GemmPrecision::kBf16);
+    ref->reserve_attention(B, H, T);
+    be->reserve_attention(B, H, T);
+    for (Kind kind : {Kind::kNone, Kind::kBlockCausal, Kind::kTokenCausal, Kind::kExplicit}) {
+      for (int64_t tq : {T, int64_t{8}}) {  // all queries, or the last 8 (offset T - 8)
+        if (kind == Kind::kExplicit && tq != T) continue;
+        pp::engine::AttentionParams p;
+        p.batch = B;
+        p.heads = H;
+        p.scale = 0.25f;
+        p.mask.kind = kind;
+        p.mask.frame_tokens = 6;
+        p.mask.query_offset = T - tq;
+        p.mask.allowed = allowed.data();
+        // Queries: the last tq tokens of each sequence, gathered (their rows are not evenly strided otherwise).
+        std::vector<float> q(static_cast<size_t>(B * tq * D));
+        for (int64_t b = 0; b < B; ++b)
+          for (int64_t t = 0; t < tq; ++t)
+            for (int64_t d = 0; d < D; ++d)
+              q[static_cast<size_t>((b * tq + t) * D + d)] = qkv[static_cast<size_t>((b * T + T - tq + t) * 3 * D + d)];
+        std::vector<float> want(static_cast<size_t>(B * tq * D)), got(want.size());
+        for (auto* run : {&want, &got}) {
+          auto& backend = run == &want ? *ref : *be;
+          backend.attention(ConstMatrixView(q.data(), B * tq, D), ConstMatrixView(qkv.data() + D, B * T, D, 3 * D),
+                            ConstMatrixView(qkv.data() + 2 * D, B * T, D, 3 * D), p,
+                            MatrixView(run->data(), B * tq, D));
+        }
+        double err = 0.0;
+        for (size_t i = 0; i < want.size(); ++i) err = std::max(err, static_cast<double>(std::fabs(want[i] - got[i])));
+        EXPECT_LE(err, 2e-2) << "mask " << static_cast<int>(kind) << " queries " << tq << " threads " << threads;
+        EXPECT_GT(err, 0.0) << "identical to fp32: not computed in bf16";
+        worst = std::max(worst, err);
+      }
+    }
+  }
+  std::printf("[ bf16 ] attention: worst max |bf16 - fp32| = %.2e\n", worst);
+}
+
 TEST(CpuBf16, WeightsOutsideBackendMemoryAreMultipliedInFp32AndFreedOnesArePackedAnew) {
   using namespace bf16_test;
   std::string why;

@@ -128,9 +128,9 @@ TEST(CudaPolicy, Bf16WithinTolerance) {
 // Every fixture on the CPU backend at precision bf16 (skipped where the CPU
 // has no native bf16), with the reference's VQ-BeT codes injected. Per head
 // (max |action - reference| measured on the development VM, AVX-512 BF16):
-// VQ-BeT within 5e-2, the CUDA bf16 tolerance (measured 0.008-0.021);
+// VQ-BeT within 5e-2, the CUDA bf16 tolerance (measured 0.008-0.020);
 // Diffusion Policy within 1e-1: its sampler feeds each step's rounding into
-// the next (DDIM-10 measured 0.047, DDPM-100 0.002, pooled DDIM 0.017).
+// the next (DDIM-10 measured 0.055, DDPM-100 0.006, pooled DDIM 0.022).
 TEST(CpuBf16Policy, EveryFixtureWithinItsHeadsToleranceWithTheReferenceCodes) {
   std::string why;
   if (!pp::engine::cpu_bf16_supported(&why)) GTEST_SKIP() << "no native bf16 here: " << why;

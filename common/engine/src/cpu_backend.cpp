@@ -60,6 +60,7 @@ class CpuBackend final : public Backend {
       std::string why;
       if (!detail::Bf16Products::native(&why)) throw Error("make_cpu_backend: bf16: " + why);
       bf16_ = std::make_unique<detail::Bf16Products>();
+      bf16_attention_ = std::make_unique<detail::Bf16Attention>();
     }
     // OpenBLAS always runs single-threaded: we parallelise around it (its
     // threaded GEMM mallocs per call). openblas_set_num_threads also sets the
@@ -123,6 +124,7 @@ class CpuBackend final : public Backend {
     (void)max_batch;
     (void)max_heads;
     // One score row block per thread: [max_tokens, max_tokens].
+    if (blocks_.capacity() < static_cast<size_t>(max_tokens)) blocks_.reserve(static_cast<size_t>(max_tokens));
     const size_t per = static_cast<size_t>(max_tokens * max_tokens);
     if (per > scratch_per_thread_) {
       scratch_per_thread_ = per;
@@ -298,34 +300,52 @@ class CpuBackend final : public Backend {
       throw Error("cpu attention: " + std::to_string(op.tq) + "x" + std::to_string(op.tk) +
                   " scores exceed the reserved scratch; call reserve_attention at load");
     }
+    // Query rows in blocks that share a key range: one per frame for
+    // block-causal masks, 64 rows for token-causal ones, all rows otherwise.
+    // Keys past a block's range are never computed. (blocks_ keeps its
+    // capacity: no allocation after the first call of a shape.)
+    blocks_.clear();
+    for (int64_t i0 = 0; i0 < op.tq;) {
+      int64_t i1 = op.tq;
+      if (op.mask.kind == AttentionMask::Kind::kBlockCausal) {
+        const int64_t f = (i0 + op.mask.query_offset) / op.mask.frame_tokens;
+        i1 = std::min(op.tq, (f + 1) * op.mask.frame_tokens - op.mask.query_offset);
+      } else if (op.mask.kind == AttentionMask::Kind::kTokenCausal) {
+        i1 = std::min(op.tq, i0 + 64);
+      }
+      blocks_.push_back({i0, i1 - i0, op.mask.key_end(i1 - 1, op.tk)});
+      i0 = i1;
+    }
+    // bf16: Q, K and V rounded once, the products on oneDNN (the scores'
+    // scale, mask and softmax stay float32, below).
+    detail::Bf16Attention::Call bc{};
+    if (bf16_) {
+      bc = {op.q, op.k, op.v, op.out, op.ldq, op.ldk, op.ldv, op.ldo, op.batch, op.tq, op.tk, op.heads, op.head_dim,
+            op.scale};
+      bf16_attention_->prepare(bc, blocks_.data(), blocks_.size(), threads_);
+    }
     // Parallel over (batch, head) pairs; everything inside is single-threaded.
     parallel_for(op.batch * op.heads, [&](int64_t bh) {
       const int64_t b = bh / op.heads, h = bh % op.heads;
       // Slot of this thread: 0 outside a region, else < threads_ (team size).
-      const int tid = omp_get_level() <= 1 ? omp_get_thread_num() : 0;
-      float* S = scratch_.data() + static_cast<size_t>(std::min(tid, threads_ - 1)) * scratch_per_thread_;
-      // Per-head products with single-threaded sgemm (we are inside our
-      // parallel region): no allocation, unlike Eigen's blocked product.
+      const int tid = std::min(omp_get_level() <= 1 ? omp_get_thread_num() : 0, threads_ - 1);
+      float* S = scratch_.data() + static_cast<size_t>(tid) * scratch_per_thread_;
+      // fp32: per-head products with single-threaded sgemm (we are inside
+      // our parallel region): no allocation, unlike Eigen's blocked product.
       const float* Q = op.q + b * op.tq * op.ldq + h * op.head_dim;
       const float* Km = op.k + b * op.tk * op.ldk + h * op.head_dim;
       const float* V = op.v + b * op.tk * op.ldv + h * op.head_dim;
-      // Query rows in blocks that share a key range: one per frame for
-      // block-causal masks, 64 rows for token-causal ones, all rows
-      // otherwise. Keys past a block's range are never computed.
-      int64_t i0 = 0;
-      while (i0 < op.tq) {
-        int64_t i1 = op.tq;
-        if (op.mask.kind == AttentionMask::Kind::kBlockCausal) {
-          const int64_t f = (i0 + op.mask.query_offset) / op.mask.frame_tokens;
-          i1 = std::min(op.tq, (f + 1) * op.mask.frame_tokens - op.mask.query_offset);
-        } else if (op.mask.kind == AttentionMask::Kind::kTokenCausal) {
-          i1 = std::min(op.tq, i0 + 64);
+      for (size_t bi = 0; bi < blocks_.size(); ++bi) {
+        const detail::QueryBlock& blk = blocks_[bi];
+        const int64_t i0 = blk.first, rows = blk.rows, kend = blk.keys;
+        float* out = op.out + (b * op.tq + i0) * op.ldo + h * op.head_dim;
+        if (bf16_) {
+          bf16_attention_->scores(bi, tid, b, h, S);
+        } else {
+          cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasTrans, static_cast<blasint>(rows), static_cast<blasint>(kend),
+                      static_cast<blasint>(op.head_dim), op.scale, Q + i0 * op.ldq, static_cast<blasint>(op.ldq), Km,
+                      static_cast<blasint>(op.ldk), 0.0f, S, static_cast<blasint>(kend));
         }
-        const int64_t kend = op.mask.key_end(i1 - 1, op.tk);
-        const int64_t rows = i1 - i0;
-        cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasTrans, static_cast<blasint>(rows), static_cast<blasint>(kend),
-                    static_cast<blasint>(op.head_dim), op.scale, Q + i0 * op.ldq, static_cast<blasint>(op.ldq), Km,
-                    static_cast<blasint>(op.ldk), 0.0f, S, static_cast<blasint>(kend));
         for (int64_t r = 0; r < rows; ++r) {
           float* row = S + r * kend;
           if (op.mask.kind == AttentionMask::Kind::kTokenCausal || op.mask.kind == AttentionMask::Kind::kExplicit) {
@@ -337,10 +357,14 @@ class CpuBackend final : public Backend {
           rr = (rr - rr.maxCoeff()).exp();
           rr *= 1.0f / rr.sum();
         }
-        cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, static_cast<blasint>(rows), static_cast<blasint>(op.head_dim),
-                    static_cast<blasint>(kend), 1.0f, S, static_cast<blasint>(kend), V, static_cast<blasint>(op.ldv), 0.0f,
-                    op.out + (b * op.tq + i0) * op.ldo + h * op.head_dim, static_cast<blasint>(op.ldo));
-        i0 = i1;
+        if (bf16_) {
+          bf16_attention_->weighted_values(bi, tid, b, h, S, out);
+        } else {
+          cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, static_cast<blasint>(rows),
+                      static_cast<blasint>(op.head_dim), static_cast<blasint>(kend), 1.0f, S,
+                      static_cast<blasint>(kend), V, static_cast<blasint>(op.ldv), 0.0f, out,
+                      static_cast<blasint>(op.ldo));
+        }
       }
     });
   }
@@ -372,6 +396,8 @@ class CpuBackend final : public Backend {
   int threads_;
   GemmPrecision precision_;
   std::unique_ptr<detail::Bf16Products> bf16_;  // precision bf16
+  std::unique_ptr<detail::Bf16Attention> bf16_attention_;
+  std::vector<detail::QueryBlock> blocks_;  // of the attention call running
   size_t scratch_per_thread_ = 0;
   std::vector<float> scratch_;
 };

@@ -24,28 +24,28 @@ namespace {
 using dt = dnnl::memory::data_type;
 using dims = dnnl::memory::dims;
 
+// d[0, n) = bf16(s[0, n)), round to nearest even.
+void convert_span(const float* s, Bf16* d, int64_t n) {
+  int64_t j = 0;
+#if defined(__AVX512BF16__) && defined(__AVX512F__)
+  for (; j + 16 <= n; j += 16) {
+    const __m256bh h = _mm512_cvtneps_pbh(_mm512_loadu_ps(s + j));
+    std::memcpy(static_cast<void*>(d + j), &h, sizeof h);
+  }
+#endif
+  for (; j < n; ++j) d[j] = to_bf16(s[j]);
+}
+
 // dst[M, K] (dense) = bf16(src[M, K] with row stride lds), rows split over
 // the threads (none started for one: see CpuBackend::parallel_for).
 void convert_rows(const float* src, int64_t M, int64_t K, int64_t lds, Bf16* dst) {
-  auto row = [&](int64_t i) {
-    const float* s = src + i * lds;
-    Bf16* d = dst + i * K;
-    int64_t j = 0;
-#if defined(__AVX512BF16__) && defined(__AVX512F__)
-    for (; j + 16 <= K; j += 16) {
-      const __m256bh h = _mm512_cvtneps_pbh(_mm512_loadu_ps(s + j));  // round to nearest even
-      std::memcpy(static_cast<void*>(d + j), &h, sizeof h);
-    }
-#endif
-    for (; j < K; ++j) d[j] = to_bf16(s[j]);
-  };
   const int threads = omp_get_max_threads();
   if (threads <= 1 || M * K < 32768) {
-    for (int64_t i = 0; i < M; ++i) row(i);
+    for (int64_t i = 0; i < M; ++i) convert_span(src + i * lds, dst + i * K, K);
     return;
   }
 #pragma omp parallel for schedule(static)
-  for (int64_t i = 0; i < M; ++i) row(i);
+  for (int64_t i = 0; i < M; ++i) convert_span(src + i * lds, dst + i * K, K);
 }
 
 // The eltwise post-op of an activation; false for kNone.
@@ -260,6 +260,194 @@ bool Bf16Products::linear(const float* x, int64_t M, int64_t K, int64_t ldx, con
     throw Error(std::string("cpu bf16 linear [") + std::to_string(M) + " x " + std::to_string(K) + "] x [" +
                 std::to_string(N) + " x " + std::to_string(K) + "]^T: oneDNN failed: " + e.what());
   }
+}
+
+// ------------------------------------------------------------------ attention
+
+namespace {
+// Sets the process's OpenMP thread count for a scope: the attention
+// primitives are created for one thread (they run inside our parallel
+// region, one (batch, head) per thread).
+class OmpThreads {
+ public:
+  explicit OmpThreads(int n) : saved_(omp_get_max_threads()) { omp_set_num_threads(n); }
+  ~OmpThreads() { omp_set_num_threads(saved_); }
+  OmpThreads(const OmpThreads&) = delete;
+  OmpThreads& operator=(const OmpThreads&) = delete;
+
+ private:
+  int saved_;
+};
+
+struct AttnKey {
+  int64_t rows, keys, hd, width, ldo;
+  float scale;
+  bool operator==(const AttnKey& o) const noexcept {
+    return rows == o.rows && keys == o.keys && hd == o.hd && width == o.width && ldo == o.ldo && scale == o.scale;
+  }
+};
+struct AttnHash {
+  size_t operator()(const AttnKey& k) const noexcept {
+    uint64_t h = 1469598103934665603ull;
+    for (uint64_t v : {static_cast<uint64_t>(k.rows), static_cast<uint64_t>(k.keys), static_cast<uint64_t>(k.hd),
+                       static_cast<uint64_t>(k.width), static_cast<uint64_t>(k.ldo),
+                       static_cast<uint64_t>(float_bits(k.scale))}) {
+      h = (h ^ v) * 1099511628211ull;
+    }
+    return static_cast<size_t>(h);
+  }
+};
+}  // namespace
+
+struct Bf16Attention::Impl {
+  dnnl::engine eng{dnnl::engine::kind::cpu, 0};
+  // One matmul with each thread slot's arguments (data handles set per call).
+  struct Product {
+    dnnl::matmul mm;
+    size_t scratch = 0;
+    std::vector<std::unordered_map<int, dnnl::memory>> args;  // per slot
+  };
+  struct Prim {
+    Product qk, pv;
+  };
+  std::unordered_map<AttnKey, Prim, AttnHash> prims;
+  std::vector<Prim*> current;        // per block of the running call
+  std::vector<QueryBlock> blocks;    // of the running call
+  std::vector<dnnl::stream> streams;  // per slot
+  std::vector<std::vector<uint8_t>> scratch;  // per slot
+  std::vector<std::vector<Bf16>> probs;       // per slot: P of one block
+  std::vector<Bf16> qb, kb, vb;               // q, k, v of the call, dense [rows, heads x head_dim]
+  Call call{};
+
+  Product product(const dnnl::memory::desc& src, const dnnl::memory::desc& wei, const dnnl::memory::desc& dst,
+                  float scale) {
+    dnnl::primitive_attr attr;
+    attr.set_scratchpad_mode(dnnl::scratchpad_mode::user);
+    if (scale != 1.0f) attr.set_output_scales(0, {scale});
+    dnnl::matmul::primitive_desc pd(dnnl::matmul::desc(src, wei, dst), attr, eng);
+    Product p;
+    p.mm = dnnl::matmul(pd);
+    p.scratch = pd.scratchpad_desc().get_size();
+    return p;
+  }
+
+  // Each slot's argument memories of p, bound to that slot's scratchpad.
+  void bind(Product& p, const dnnl::memory::desc& src, const dnnl::memory::desc& wei, const dnnl::memory::desc& dst,
+            size_t slots) {
+    while (p.args.size() < slots) {
+      std::unordered_map<int, dnnl::memory> a;
+      a[DNNL_ARG_SRC] = dnnl::memory(src, eng, DNNL_MEMORY_NONE);
+      a[DNNL_ARG_WEIGHTS] = dnnl::memory(wei, eng, DNNL_MEMORY_NONE);
+      a[DNNL_ARG_DST] = dnnl::memory(dst, eng, DNNL_MEMORY_NONE);
+      a[DNNL_ARG_SCRATCHPAD] = dnnl::memory(dnnl::memory::desc({static_cast<int64_t>(p.scratch)}, dt::u8,
+                                                               dnnl::memory::format_tag::a),
+                                            eng, DNNL_MEMORY_NONE);
+      p.args.push_back(std::move(a));
+    }
+  }
+
+  Prim& prim_for(const AttnKey& k, size_t slots) {
+    auto it = prims.find(k);
+    if (it == prims.end()) {
+      OmpThreads one(1);
+      // scores [rows, keys] = q [rows, hd] (row stride width) x k^T [hd, keys] (k rows of stride width)
+      const dnnl::memory::desc q({k.rows, k.hd}, dt::bf16, dims{k.width, 1});
+      const dnnl::memory::desc kt({k.hd, k.keys}, dt::bf16, dims{1, k.width});
+      const dnnl::memory::desc s({k.rows, k.keys}, dt::f32, dnnl::memory::format_tag::ab);
+      // out [rows, hd] (row stride ldo) = P [rows, keys] x v [keys, hd] (row stride width)
+      const dnnl::memory::desc pm({k.rows, k.keys}, dt::bf16, dnnl::memory::format_tag::ab);
+      const dnnl::memory::desc v({k.keys, k.hd}, dt::bf16, dims{k.width, 1});
+      const dnnl::memory::desc o({k.rows, k.hd}, dt::f32, dims{k.ldo, 1});
+      Prim p;
+      p.qk = product(q, kt, s, k.scale);
+      p.pv = product(pm, v, o, 1.0f);
+      it = prims.emplace(k, std::move(p)).first;
+    }
+    Prim& p = it->second;
+    if (p.qk.args.size() < slots || p.pv.args.size() < slots) {
+      const dnnl::memory::desc q({k.rows, k.hd}, dt::bf16, dims{k.width, 1});
+      const dnnl::memory::desc kt({k.hd, k.keys}, dt::bf16, dims{1, k.width});
+      const dnnl::memory::desc s({k.rows, k.keys}, dt::f32, dnnl::memory::format_tag::ab);
+      const dnnl::memory::desc pm({k.rows, k.keys}, dt::bf16, dnnl::memory::format_tag::ab);
+      const dnnl::memory::desc v({k.keys, k.hd}, dt::bf16, dims{k.width, 1});
+      const dnnl::memory::desc o({k.rows, k.hd}, dt::f32, dims{k.ldo, 1});
+      bind(p.qk, q, kt, s, slots);
+      bind(p.pv, pm, v, o, slots);
+    }
+    return p;
+  }
+
+  void run(Product& p, int slot, const void* src, const void* wei, void* dst) {
+    auto& a = p.args[static_cast<size_t>(slot)];
+    a.at(DNNL_ARG_SRC).set_data_handle(const_cast<void*>(src));
+    a.at(DNNL_ARG_WEIGHTS).set_data_handle(const_cast<void*>(wei));
+    a.at(DNNL_ARG_DST).set_data_handle(dst);
+    a.at(DNNL_ARG_SCRATCHPAD).set_data_handle(scratch[static_cast<size_t>(slot)].data());
+    p.mm.execute(streams[static_cast<size_t>(slot)], a);
+    streams[static_cast<size_t>(slot)].wait();
+  }
+};
+
+Bf16Attention::Bf16Attention() : impl_(std::make_unique<Impl>()) {}
+Bf16Attention::~Bf16Attention() = default;
+
+void Bf16Attention::prepare(const Call& c, const QueryBlock* blocks, size_t count, int threads) {
+  Impl& m = *impl_;
+  const size_t slots = static_cast<size_t>(std::max(threads, 1));
+  const int64_t width = c.heads * c.head_dim;
+  try {
+    m.call = c;
+    while (m.streams.size() < slots) m.streams.emplace_back(m.eng);
+    if (m.scratch.size() < slots) m.scratch.resize(slots);
+    if (m.probs.size() < slots) m.probs.resize(slots);
+    m.current.resize(count);
+    m.blocks.assign(blocks, blocks + count);
+    size_t scratch = 0, probs = 0;
+    for (size_t i = 0; i < count; ++i) {
+      Impl::Prim& p = m.prim_for({blocks[i].rows, blocks[i].keys, c.head_dim, width, c.ldo, c.scale}, slots);
+      m.current[i] = &p;
+      scratch = std::max({scratch, p.qk.scratch, p.pv.scratch});
+      probs = std::max(probs, static_cast<size_t>(blocks[i].rows * blocks[i].keys));
+    }
+    for (size_t t = 0; t < slots; ++t) {
+      if (m.scratch[t].size() < std::max<size_t>(scratch, 1)) m.scratch[t].resize(std::max<size_t>(scratch, 1));
+      if (m.probs[t].size() < probs) m.probs[t].resize(probs);
+    }
+  } catch (const dnnl::error& e) {
+    throw Error(std::string("cpu bf16 attention (") + std::to_string(c.batch) + " x " + std::to_string(c.tq) +
+                " queries, " + std::to_string(c.tk) + " keys, " + std::to_string(c.heads) + " heads of " +
+                std::to_string(c.head_dim) + "): oneDNN failed: " + e.what());
+  }
+  const auto grow = [](std::vector<Bf16>& v, int64_t n) {
+    if (static_cast<int64_t>(v.size()) < n) v.resize(static_cast<size_t>(n));
+  };
+  grow(m.qb, c.batch * c.tq * width);
+  grow(m.kb, c.batch * c.tk * width);
+  grow(m.vb, c.batch * c.tk * width);
+  convert_rows(c.q, c.batch * c.tq, width, c.ldq, m.qb.data());
+  convert_rows(c.k, c.batch * c.tk, width, c.ldk, m.kb.data());
+  convert_rows(c.v, c.batch * c.tk, width, c.ldv, m.vb.data());
+}
+
+void Bf16Attention::scores(size_t block, int slot, int64_t b, int64_t h, float* S) {
+  Impl& m = *impl_;
+  const Call& c = m.call;
+  const int64_t width = c.heads * c.head_dim;
+  const QueryBlock& blk = m.blocks[block];
+  const Bf16* q = m.qb.data() + (b * c.tq + blk.first) * width + h * c.head_dim;
+  const Bf16* k = m.kb.data() + (b * c.tk) * width + h * c.head_dim;
+  m.run(m.current[block]->qk, slot, q, k, S);
+}
+
+void Bf16Attention::weighted_values(size_t block, int slot, int64_t b, int64_t h, const float* P, float* out) {
+  Impl& m = *impl_;
+  const Call& c = m.call;
+  const int64_t width = c.heads * c.head_dim;
+  const QueryBlock& blk = m.blocks[block];
+  Bf16* pb = m.probs[static_cast<size_t>(slot)].data();
+  convert_span(P, pb, blk.rows * blk.keys);
+  const Bf16* v = m.vb.data() + (b * c.tk) * width + h * c.head_dim;
+  m.run(m.current[block]->pv, slot, pb, v, out);
 }
 
 std::string Bf16Products::kernel() const { return impl_->kernel; }

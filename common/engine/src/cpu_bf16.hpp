@@ -56,4 +56,46 @@ class Bf16Products {
   std::unique_ptr<Impl> impl_;
 };
 
+/// Query rows [first, first + rows) of an attention call that see keys
+/// [0, keys): a frame of a block-causal mask, 64 rows of a token-causal one,
+/// all rows otherwise (CpuBackend::do_attention).
+struct QueryBlock {
+  int64_t first, rows, keys;
+};
+
+/// The two products of attention in bf16 for the CPU backend's attention
+/// loop, which keeps the scale, mask and softmax in float32: scores = q k^T
+/// and out = softmax(scores) v, with q, k and v rounded to bf16 once per
+/// call and the probabilities per block. prepare() runs before the loop's
+/// parallel region (it converts and makes what the loop needs); scores()
+/// and weighted_values() run inside it, one (batch, head) per thread slot,
+/// on primitives created single-threaded, each slot with its own stream,
+/// arguments and scratchpad.
+class Bf16Attention {
+ public:
+  struct Call {
+    const float* q;
+    const float* k;
+    const float* v;
+    float* out;
+    int64_t ldq, ldk, ldv, ldo, batch, tq, tk, heads, head_dim;
+    float scale;
+  };
+  Bf16Attention();
+  ~Bf16Attention();
+  Bf16Attention(const Bf16Attention&) = delete;
+  Bf16Attention& operator=(const Bf16Attention&) = delete;
+
+  void prepare(const Call& call, const QueryBlock* blocks, size_t count, int threads);
+  /// S [rows, keys] (dense) = scale x q k^T for block `block` of head h of
+  /// sequence b, on thread slot `slot`.
+  void scores(size_t block, int slot, int64_t b, int64_t h, float* S);
+  /// out [rows, head_dim] (row stride ldo) = bf16(P) v for the same block.
+  void weighted_values(size_t block, int slot, int64_t b, int64_t h, const float* P, float* out);
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
 }  // namespace pp::engine::detail

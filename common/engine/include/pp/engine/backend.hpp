@@ -370,7 +370,9 @@ class Backend {
 /// `precision` kFp32 or kBf16. bf16: the products of weights in backend
 /// memory run on oneDNN's matmul with bf16 operands (weights packed once
 /// into the kernel's layout, the input rounded to bf16 per product) and
-/// float32 accumulation, bias and activation; everything else stays float32.
+/// float32 accumulation, bias and activation; so do attention's two
+/// products (q, k, v and the probabilities rounded to bf16; scale, mask and
+/// softmax in float32); everything else stays float32.
 /// It needs a CPU that multiplies bf16 natively (AVX-512 BF16 or AMX):
 /// without, it throws pp::Error saying so (bf16_supported()). Other
 /// precisions throw pp::Error.
