@@ -617,14 +617,15 @@ TEST(CpuBf16, ProductsWithinToleranceOfFp32WithStridesBiasAndEveryActivation) {
 // Attention at bf16 (its two products on oneDNN, softmax in float32) against
 // the float32 backend: every mask kind, a batch of sequences, q/k/v read in
 // place from a fused [tokens, 3 x width] projection, queries fewer than keys
-// (a query offset), 1 and 2 threads. Within 2e-2 of these unit-scale outputs
+// (a query offset), 1 and 2 threads. (Below 64 queries per sequence the
+// backend stays in float32: rounding the keys would cost more than it saves.) Within 2e-2 of these unit-scale outputs
 // (the test prints the worst it measured).
 TEST(CpuBf16, AttentionWithinToleranceOfFp32ForEveryMask) {
   using namespace bf16_test;
   using Kind = pp::engine::AttentionMask::Kind;
   std::string why;
   if (!pp::engine::cpu_bf16_supported(&why)) GTEST_SKIP() << "no native bf16 here: " << why;
-  const int64_t B = 2, T = 24, H = 3, hd = 16, D = H * hd;
+  const int64_t B = 2, T = 96, H = 3, hd = 16, D = H * hd;  // bf16 from 64 queries per sequence
   const auto qkv = uniform(B * T * 3 * D, 77, -2.0f, 2.0f);
   std::vector<uint8_t> allowed(static_cast<size_t>(T * T));
   for (int64_t i = 0; i < T; ++i)
@@ -636,14 +637,14 @@ TEST(CpuBf16, AttentionWithinToleranceOfFp32ForEveryMask) {
     ref->reserve_attention(B, H, T);
     be->reserve_attention(B, H, T);
     for (Kind kind : {Kind::kNone, Kind::kBlockCausal, Kind::kTokenCausal, Kind::kExplicit}) {
-      for (int64_t tq : {T, int64_t{8}}) {  // all queries, or the last 8 (offset T - 8)
+      for (int64_t tq : {T, int64_t{64}}) {  // all queries, or the last 64 (offset T - 64)
         if (kind == Kind::kExplicit && tq != T) continue;
         pp::engine::AttentionParams p;
         p.batch = B;
         p.heads = H;
         p.scale = 0.25f;
         p.mask.kind = kind;
-        p.mask.frame_tokens = 6;
+        p.mask.frame_tokens = 24;
         p.mask.query_offset = T - tq;
         p.mask.allowed = allowed.data();
         // Queries: the last tq tokens of each sequence, gathered (their rows are not evenly strided otherwise).
@@ -662,7 +663,7 @@ TEST(CpuBf16, AttentionWithinToleranceOfFp32ForEveryMask) {
         double err = 0.0;
         for (size_t i = 0; i < want.size(); ++i) err = std::max(err, static_cast<double>(std::fabs(want[i] - got[i])));
         EXPECT_LE(err, 2e-2) << "mask " << static_cast<int>(kind) << " queries " << tq << " threads " << threads;
-        EXPECT_GT(err, 0.0) << "identical to fp32: not computed in bf16";
+        EXPECT_GT(err, 1e-4) << "as close as float32 rounding: not computed in bf16";
         worst = std::max(worst, err);
       }
     }

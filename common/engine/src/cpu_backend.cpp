@@ -74,12 +74,19 @@ class CpuBackend final : public Backend {
   bool converts_weights() const noexcept override { return bf16_ != nullptr; }
   std::string kernel_info() const override { return bf16_ ? bf16_->kernel() : std::string(); }
 
-  // Runs fn(i) for i in [0, n) on our threads. With one thread no OpenMP
-  // region is entered at all: libgomp allocates a team for every region of
-  // one thread, which would break the no-allocation guarantee.
+  // Below this much work (values touched, or multiply-adds) an operator
+  // runs on the calling thread: starting and joining the team costs a few
+  // microseconds, more than such an operator (the denoiser's 16-token
+  // steps are made of them).
+  static constexpr int64_t kMinParallelWork = 32768;
+
+  // Runs fn(i) for i in [0, n) on our threads; `work` is what one i costs
+  // (see kMinParallelWork). With one thread no OpenMP region is entered at
+  // all: libgomp allocates a team for every region of one thread, which
+  // would break the no-allocation guarantee.
   template <class F>
-  void parallel_for(int64_t n, F&& fn) const {
-    if (threads_ == 1 || n == 1) {
+  void parallel_for(int64_t n, F&& fn, int64_t work = kMinParallelWork) const {
+    if (threads_ == 1 || n == 1 || n * work < kMinParallelWork) {
       for (int64_t i = 0; i < n; ++i) fn(i);
       return;
     }
@@ -165,7 +172,10 @@ class CpuBackend final : public Backend {
       }
     };
     const int64_t T = threads_;
-    if (T == 1) {
+    // Up to 2^18 multiply-adds OpenBLAS runs single-threaded also outside
+    // a parallel region (its GEMM_MULTITHREAD_THRESHOLD), and one thread
+    // beats a fork and join.
+    if (T == 1 || M * N * K <= (int64_t{1} << 18)) {
       gemm(0, M, 0, N);
     } else if (N >= 64 * T) {
       const int64_t step = ((N + T - 1) / T + 15) / 16 * 16;
@@ -187,7 +197,8 @@ class CpuBackend final : public Backend {
   }
 
   void do_layernorm(ConstMatrixView x, const Norm& n, MatrixView y) override {
-    parallel_for(x.rows, [&](int64_t i) { layernorm_row(x.row(i), x.cols, n.gamma, n.beta, n.eps, y.row(i)); });
+    parallel_for(x.rows, [&](int64_t i) { layernorm_row(x.row(i), x.cols, n.gamma, n.beta, n.eps, y.row(i)); },
+                 x.cols);
   }
 
   void do_add_scaled_layernorm(MatrixView x, ConstMatrixView y, const float* scale, const Norm& n,
@@ -202,13 +213,13 @@ class CpuBackend final : public Backend {
         xr += yr;
       }
       layernorm_row(x.row(i), D, n.gamma, n.beta, n.eps, out.row(i));
-    });
+    }, 2 * D);
   }
 
   void do_add_rows(MatrixView x, ConstMatrixView y, RowBroadcast r) override {
     parallel_for(x.rows, [&](int64_t i) {
       ArrMap(x.row(i), x.cols) += Eigen::Map<const Eigen::ArrayXf>(y.row((i / r.div) % r.mod), x.cols);
-    });
+    }, x.cols);
   }
 
   void do_copy(float* dst, const float* src, int64_t n) override {
@@ -219,7 +230,7 @@ class CpuBackend final : public Backend {
     const int64_t chunk = 4096;
     parallel_for((n + chunk - 1) / chunk, [&](int64_t c) {
       activate_span(x + c * chunk, std::min(chunk, n - c * chunk), act);
-    });
+    }, 4 * chunk);
   }
 
   void do_swiglu(ConstMatrixView x, MatrixView y) override {
@@ -230,7 +241,7 @@ class CpuBackend final : public Backend {
       float* o = y.row(i);
       Eigen::Map<const Eigen::ArrayXf> av(a, H), gv(g, H);
       ArrMap(o, H) = av / (1.0f + (-av).exp()) * gv;
-    });
+    }, 4 * H);
   }
 
   void do_sampler_step(float* x, const float* eps, int64_t n, const SamplerStep& k, const float* noise) override {
@@ -275,7 +286,7 @@ class CpuBackend final : public Backend {
           }
         }
       }
-    });
+    }, op.heads * op.rot_dims);
   }
 
   void do_add_scaled(MatrixView x, ConstMatrixView y, const float* scale) override {
@@ -288,7 +299,7 @@ class CpuBackend final : public Backend {
       } else {
         for (int64_t j = 0; j < D; ++j) xr[j] += yr[j];
       }
-    });
+    }, D);
   }
 
   void do_attention(ConstMatrixView qv, ConstMatrixView kv, ConstMatrixView vv, const AttentionParams& p,
@@ -317,9 +328,13 @@ class CpuBackend final : public Backend {
       i0 = i1;
     }
     // bf16: Q, K and V rounded once, the products on oneDNN (the scores'
-    // scale, mask and softmax stay float32, below).
+    // scale, mask and softmax stay float32, below). Only for 64 queries or
+    // more per sequence: for fewer (the denoiser's 16-step horizon against
+    // its conditioning) rounding the keys and values every call costs more
+    // than the products save.
+    const bool bf16 = bf16_ != nullptr && op.tq >= 64;
     detail::Bf16Attention::Call bc{};
-    if (bf16_) {
+    if (bf16) {
       bc = {op.q, op.k, op.v, op.out, op.ldq, op.ldk, op.ldv, op.ldo, op.batch, op.tq, op.tk, op.heads, op.head_dim,
             op.scale};
       bf16_attention_->prepare(bc, blocks_.data(), blocks_.size(), threads_);
@@ -339,7 +354,7 @@ class CpuBackend final : public Backend {
         const detail::QueryBlock& blk = blocks_[bi];
         const int64_t i0 = blk.first, rows = blk.rows, kend = blk.keys;
         float* out = op.out + (b * op.tq + i0) * op.ldo + h * op.head_dim;
-        if (bf16_) {
+        if (bf16) {
           bf16_attention_->scores(bi, tid, b, h, S);
         } else {
           cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasTrans, static_cast<blasint>(rows), static_cast<blasint>(kend),
@@ -357,7 +372,7 @@ class CpuBackend final : public Backend {
           rr = (rr - rr.maxCoeff()).exp();
           rr *= 1.0f / rr.sum();
         }
-        if (bf16_) {
+        if (bf16) {
           bf16_attention_->weighted_values(bi, tid, b, h, S, out);
         } else {
           cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, static_cast<blasint>(rows),
@@ -366,7 +381,7 @@ class CpuBackend final : public Backend {
                       static_cast<blasint>(op.ldo));
         }
       }
-    });
+    }, 2 * op.tq * op.tk * op.head_dim);
   }
 
   void do_patch_embed(const ImageBatch& im, int64_t p, ConstMatrixView weight, const float* bias, float* scratch,
@@ -388,7 +403,7 @@ class CpuBackend final : public Backend {
           }
         }
       }
-    });
+    }, gw * K);
     gemm_bias_act(scratch, B * gh * gw, K, K, weight.data, bias, weight.rows, out.data, out.ld, Activation::kNone);
   }
 
