@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # ViT encoder latency of the paper's five encoders (DINOv2 ViT-S/14, WebSSL
 # ViT-L/14, DINOv3 ViT-S/16+, SigLIP 2 B/16, V-JEPA 2 ViT-L/16, at 224): our
-# CPU backend (pp_bench_encoder, the default build) next to PyTorch eager on
+# CPU backend (pp_bench_encoder, the default build; float32, and bf16 where
+# the CPU has it) next to PyTorch eager (float32 and bf16 autocast) on
 # the same machine, same shapes, same batch sizes and thread counts, in one
 # run. The PyTorch half needs Debian's
 # python3-torch and, for its BLAS, libopenblas0-pthread (the reference BLAS
@@ -23,6 +24,12 @@ cmake --build build -j"$(nproc)" --target pp_bench_encoder >/dev/null
 # shown with them, as the tests and CI run.
 echo "== ours (pp_bench_encoder: single-threaded OpenBLAS sgemm inside our OpenMP regions, float32), OPENBLAS_* unset"
 env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE build/tools/pp_bench_encoder --iters "$ITERS" --models "$MODELS"
+if build/tools/pp_bench_encoder --iters 1 --warmup 0 --models vits --threads 1 --precision bf16 > /dev/null 2>&1; then
+  echo "== ours, bf16 (oneDNN products, float32 norms and softmax), OPENBLAS_* unset"
+  env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE build/tools/pp_bench_encoder --iters "$ITERS" --models "$MODELS" --precision bf16
+else
+  echo "== ours, bf16: not on this CPU (no AVX-512 BF16 or AMX)"
+fi
 echo "== ours with the environment as set here (OPENBLAS_CORETYPE=${OPENBLAS_CORETYPE:-unset})"
 build/tools/pp_bench_encoder --iters "$ITERS" --models vits
 if /usr/bin/python3 -c "import torch" 2>/dev/null; then

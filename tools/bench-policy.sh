@@ -13,12 +13,18 @@ TORCH_ITERS=${2:-3}
 if [ ! -x build/tools/pp_bench_policy ]; then
   cmake -S . -B build -DCMAKE_BUILD_TYPE=Release >/dev/null
 fi
-cmake --build build -j"$(nproc)" --target pp_bench_policy >/dev/null
+cmake --build build -j"$(nproc)" --target pp_bench_policy pp_bench_encoder >/dev/null
 KEEP=$(mktemp -d /tmp/pp-bench-policy.XXXXXX)
 trap 'rm -rf "$KEEP"' EXIT
 # OPENBLAS_CORETYPE=Haswell (set on this workplace) forces AVX2 kernels: both sides run without it.
 echo "== ours (pp_bench_policy, float32), OPENBLAS_* unset"
 env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE build/tools/pp_bench_policy --iters "$ITERS" --keep "$KEEP"
+if build/tools/pp_bench_encoder --iters 1 --warmup 0 --models vits --threads 1 --precision bf16 > /dev/null 2>&1; then
+  echo "== ours, bf16 (oneDNN products, float32 norms, softmax and sampler), OPENBLAS_* unset"
+  env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE build/tools/pp_bench_policy --iters "$ITERS" --precision bf16
+else
+  echo "== ours, bf16: not on this CPU (no AVX-512 BF16 or AMX)"
+fi
 if /usr/bin/python3 -c "import torch" 2>/dev/null; then
   # PyTorch allocates every activation afresh; with glibc malloc the large ones
   # are mmap'ed and first-touch page faults (expensive in this VM) cost 2-7x.
