@@ -82,14 +82,36 @@ target_compile_options(pp_warnings INTERFACE "$<$<COMPILE_LANGUAGE:CXX>:-Wall;-W
 if(PP_WERROR)
   target_compile_options(pp_warnings INTERFACE "$<$<COMPILE_LANGUAGE:CXX>:-Werror>")
 endif()
+# GCC 12 reports "'__Y' may be used uninitialized" inside its own AVX-512
+# intrinsics header wherever Eigen or libstdc++ code is inlined into it
+# (-march=native on an AVX-512 host): the intrinsic writes the value, the
+# warning is a false positive of that header, and it buried real ones.
+if(NOT PP_PORTABLE AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  target_compile_options(pp_warnings INTERFACE "$<$<COMPILE_LANGUAGE:CXX>:-Wno-maybe-uninitialized>")
+endif()
 # The default build is for the CPU it runs on: the engine's own kernels
 # (attention, norms, activations, conversions) use AVX-512 where the host has
 # it, so the README's build is the benchmark build. PP_PORTABLE=ON builds for
 # the x86-64 baseline instead (a package run elsewhere): OpenBLAS and oneDNN
 # still pick their kernels at run time, our own code is then 1.3-1.6x slower
 # (BENCHMARKS.md). nvcc takes the flag for its host compiler.
+# ccache hashes the flag "-march=native", not what it expands to on this
+# CPU (ccache issue 824), so a cache shared with another machine could hand
+# out objects built for instructions this one lacks: a define naming the
+# expansion (a hash of the compiler's resolved target options) makes the
+# objects of different CPUs differ in ccache's eyes.
 if(NOT PP_PORTABLE)
-  add_compile_options("$<$<COMPILE_LANGUAGE:C,CXX>:-march=native>" "$<$<COMPILE_LANGUAGE:CUDA>:-Xcompiler=-march=native>")
+  execute_process(COMMAND ${CMAKE_CXX_COMPILER} -march=native -Q --help=target
+                  OUTPUT_VARIABLE pp_native_target ERROR_QUIET RESULT_VARIABLE pp_native_rc)
+  if(NOT pp_native_rc EQUAL 0 OR pp_native_target STREQUAL "")
+    execute_process(COMMAND ${CMAKE_CXX_COMPILER} -march=native -### -c -x c++ /dev/null
+                    ERROR_VARIABLE pp_native_target OUTPUT_QUIET)
+  endif()
+  string(MD5 pp_native_id "${pp_native_target}")
+  string(SUBSTRING "${pp_native_id}" 0 16 pp_native_id)
+  message(STATUS "patch_policy: -march=native (this CPU's target options: ${pp_native_id})")
+  add_compile_options("$<$<COMPILE_LANGUAGE:C,CXX>:-march=native;-DPP_NATIVE_TARGET=${pp_native_id}>"
+                      "$<$<COMPILE_LANGUAGE:CUDA>:-Xcompiler=-march=native;-DPP_NATIVE_TARGET=${pp_native_id}>")
 endif()
 
 # Sanitizer builds (docs/SAFETY.md, "Sanitizers"): PP_SANITIZE=address,undefined

@@ -176,7 +176,9 @@ TEST(CameraEncoder, ConfigErrorsStopTheServiceWithAClearMessage) {
   EXPECT_NE(out3.find("encoder.backend: expected \"cpu\""), std::string::npos) << out3;
   auto [rc4, out4] = run("cameras { id: \"cam0\" }\nencoder { model_dir: \"" + model + "\" precision: \"fp8\" }\n");
   EXPECT_EQ(rc4, 2);
-  EXPECT_NE(out4.find("encoder.precision: the cpu backend computes in \"fp32\", got \"fp8\""), std::string::npos) << out4;
+  EXPECT_NE(out4.find("encoder.precision: the cpu backend computes in \"fp32\" or \"bf16\", got \"fp8\""),
+            std::string::npos)
+      << out4;
   // Views: `cameras` or `cells`, never neither or both; camera ids unique
   // across cells; one batch, so one input size.
   auto [rc6, out6] = run("encoder { model_dir: \"" + model + "\" }\n");

@@ -607,7 +607,9 @@ TEST(CpuBf16, ProductsWithinToleranceOfFp32WithStridesBiasAndEveryActivation) {
         }
       }
       // oneDNN's brgemm kernels serve the ViT shapes (the first case).
-      if (c.M == 257) EXPECT_NE(be->kernel_info().find("brg"), std::string::npos) << be->kernel_info();
+      if (c.M == 257) {
+        EXPECT_NE(be->kernel_info().find("brg"), std::string::npos) << be->kernel_info();
+      }
     }
     std::printf("[ bf16 ] %d thread(s): worst max |bf16 - fp32| / max(1, max |fp32|) = %.2e (kernel of the last: %s)\n",
                 threads, worst, be->kernel_info().c_str());

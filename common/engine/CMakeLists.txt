@@ -23,11 +23,6 @@ add_library(pp::engine ALIAS pp_engine)
 # FMA): the kernels round every product and sum, and the GPU tests compare
 # the two bit for bit.
 set_source_files_properties(src/image_resize.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
-# GCC 12 warns "'__Y' may be used uninitialized" inside its own AVX-512
-# intrinsics header when Eigen's packet code is inlined there (-march=native
-# on an AVX-512 host); the value is written by the intrinsic, so the warning
-# is a false positive of that header and is silenced for this file only.
-set_source_files_properties(src/cpu_backend.cpp PROPERTIES COMPILE_OPTIONS -Wno-maybe-uninitialized)
 target_include_directories(pp_engine PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_include_directories(pp_engine PRIVATE ${PP_OPENBLAS_INCLUDE})
 target_link_libraries(pp_engine PUBLIC pp::util OpenMP::OpenMP_CXX ${PP_OPENBLAS_LIB}

@@ -86,7 +86,7 @@ Snapshot Controller::snapshot() const noexcept {
     if (snap_seq_.load(std::memory_order_relaxed) == a) break;
   }
   Snapshot s;
-  std::memcpy(&s, words.data(), sizeof(Snapshot));
+  std::memcpy(static_cast<void*>(&s), words.data(), sizeof(Snapshot));  // trivially copyable (see the header)
   return s;
 }
 
