@@ -108,7 +108,14 @@ TEST(PolicyParity, AvgPoolUnequalBinsDiffusion) { expect_parity("diffusion_avg_p
 
 // Every fixture on the CUDA backend (skipped without a GPU): fp32 products
 // within 1e-4 like the CPU, codes chosen on the device's logits; bf16
-// products within 5e-2 of actions of order 1, with the reference's codes.
+// products with the reference's codes within the per-head tolerances of the
+// CPU's bf16 (bf16_tolerance: VQ-BeT 5e-2, Diffusion 1e-1 of actions of
+// order 1).
+// bf16 products against the reference, per head: VQ-BeT 5e-2; Diffusion
+// Policy 1e-1, as its sampler feeds each step's rounding into the next
+// (CpuBf16Policy below has the figures measured on the CPU).
+float bf16_tolerance(const char* fixture) { return std::string(fixture).rfind("diffusion", 0) == 0 ? 1e-1f : 5e-2f; }
+
 const char* const kAllPolicyFixtures[] = {"vqbet_block_causal", "vqbet_full_image_goal", "vqbet_token_causal_vector_goal",
                                           "vqbet_global_p1", "diffusion_ddim", "diffusion_ddpm", "vqbet_avg_pool",
                                           "vqbet_conv_compress", "vqbet_conv_image_goal", "diffusion_avg_pool"};
@@ -122,7 +129,7 @@ TEST(CudaPolicy, Bf16WithinTolerance) {
   std::string why;
   if (!pp::engine::cuda_available(&why)) GTEST_SKIP() << "no GPU: " << why;
   auto be = pp::engine::make_cuda_backend(0, pp::engine::GemmPrecision::kBf16);
-  for (const char* name : kAllPolicyFixtures) expect_parity_on(name, *be, 5e-2f, true);
+  for (const char* name : kAllPolicyFixtures) expect_parity_on(name, *be, bf16_tolerance(name), true);
 }
 
 // Every fixture on the CPU backend at precision bf16 (skipped where the CPU
@@ -136,10 +143,7 @@ TEST(CpuBf16Policy, EveryFixtureWithinItsHeadsToleranceWithTheReferenceCodes) {
   if (!pp::engine::cpu_bf16_supported(&why)) GTEST_SKIP() << "no native bf16 here: " << why;
   for (int threads : {1, 2}) {
     auto be = pp::engine::make_cpu_backend(threads, pp::engine::GemmPrecision::kBf16);
-    for (const char* name : kAllPolicyFixtures) {
-      const bool diffusion = std::string(name).rfind("diffusion", 0) == 0;
-      expect_parity_on(name, *be, diffusion ? 1e-1f : 5e-2f, true);
-    }
+    for (const char* name : kAllPolicyFixtures) expect_parity_on(name, *be, bf16_tolerance(name), true);
   }
 }
 
