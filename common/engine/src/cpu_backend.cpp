@@ -333,12 +333,7 @@ class CpuBackend final : public Backend {
     // its conditioning) rounding the keys and values every call costs more
     // than the products save.
     const bool bf16 = bf16_ != nullptr && op.tq >= 64;
-    detail::Bf16Attention::Call bc{};
-    if (bf16) {
-      bc = {op.q, op.k, op.v, op.out, op.ldq, op.ldk, op.ldv, op.ldo, op.batch, op.tq, op.tk, op.heads, op.head_dim,
-            op.scale};
-      bf16_attention_->prepare(bc, blocks_.data(), blocks_.size(), threads_);
-    }
+    if (bf16) bf16_attention_->prepare(op, blocks_.data(), blocks_.size(), threads_);
     // Parallel over (batch, head) pairs; everything inside is single-threaded.
     parallel_for(op.batch * op.heads, [&](int64_t bh) {
       const int64_t b = bh / op.heads, h = bh % op.heads;

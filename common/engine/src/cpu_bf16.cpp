@@ -9,6 +9,7 @@
 #include <immintrin.h>
 #endif
 #include <algorithm>
+#include <array>
 #include <cstring>
 #include <unordered_map>
 #include <vector>
@@ -65,21 +66,15 @@ bool post_op_of(Activation act, dnnl::algorithm& alg, float& alpha) {
   return false;
 }
 
-struct ShapeKey {
-  int64_t M, N, K, ldy;
-  bool bias;
-  Activation act;
-  bool operator==(const ShapeKey& o) const noexcept {
-    return M == o.M && N == o.N && K == o.K && ldy == o.ldy && bias == o.bias && act == o.act;
-  }
+// The key of a primitive cache: the integers that make its shape.
+struct Key {
+  std::array<int64_t, 6> v;
+  bool operator==(const Key& o) const noexcept { return v == o.v; }
 };
-struct ShapeHash {
-  size_t operator()(const ShapeKey& k) const noexcept {
-    uint64_t h = 1469598103934665603ull;
-    for (uint64_t v : {static_cast<uint64_t>(k.M), static_cast<uint64_t>(k.N), static_cast<uint64_t>(k.K),
-                       static_cast<uint64_t>(k.ldy), static_cast<uint64_t>(k.bias), static_cast<uint64_t>(k.act)}) {
-      h = (h ^ v) * 1099511628211ull;
-    }
+struct KeyHash {
+  size_t operator()(const Key& k) const noexcept {
+    uint64_t h = 1469598103934665603ull;  // FNV-1a over the words
+    for (int64_t x : k.v) h = (h ^ static_cast<uint64_t>(x)) * 1099511628211ull;
     return static_cast<size_t>(h);
   }
 };
@@ -108,7 +103,7 @@ struct Bf16Products::Impl {
     dnnl::memory::desc weights_desc;
     std::unordered_map<int, dnnl::memory> args;
   };
-  std::unordered_map<ShapeKey, Prim, ShapeHash> prims;
+  std::unordered_map<Key, Prim, KeyHash> prims;
 
   std::vector<Bf16> xconv;  // the converted input
   std::vector<uint8_t> scratch;
@@ -171,23 +166,24 @@ struct Bf16Products::Impl {
     return &weights[W];
   }
 
-  Prim& prim_for(const ShapeKey& k) {
-    auto it = prims.find(k);
+  Prim& prim_for(int64_t M, int64_t N, int64_t K, int64_t ldy, bool has_bias, Activation act) {
+    const Key key{{M, N, K, ldy, has_bias ? 1 : 0, static_cast<int64_t>(act)}};
+    auto it = prims.find(key);
     if (it != prims.end()) return it->second;
-    const dnnl::memory::desc src({k.M, k.K}, dt::bf16, dnnl::memory::format_tag::ab);
-    const dnnl::memory::desc wei({k.K, k.N}, dt::bf16, dnnl::memory::format_tag::any);
-    const dnnl::memory::desc bias({1, k.N}, dt::f32, dnnl::memory::format_tag::ab);
-    const dnnl::memory::desc dst({k.M, k.N}, dt::f32, dims{k.ldy, 1});
+    const dnnl::memory::desc src({M, K}, dt::bf16, dnnl::memory::format_tag::ab);
+    const dnnl::memory::desc wei({K, N}, dt::bf16, dnnl::memory::format_tag::any);
+    const dnnl::memory::desc bias({1, N}, dt::f32, dnnl::memory::format_tag::ab);
+    const dnnl::memory::desc dst({M, N}, dt::f32, dims{ldy, 1});
     dnnl::primitive_attr attr;
     attr.set_scratchpad_mode(dnnl::scratchpad_mode::user);
     dnnl::algorithm alg{};
     float alpha = 0.0f;
-    if (post_op_of(k.act, alg, alpha)) {
+    if (post_op_of(act, alg, alpha)) {
       dnnl::post_ops po;
       po.append_eltwise(1.0f, alg, alpha, 0.0f);
       attr.set_post_ops(po);
     }
-    const auto desc = k.bias ? dnnl::matmul::desc(src, wei, bias, dst) : dnnl::matmul::desc(src, wei, dst);
+    const auto desc = has_bias ? dnnl::matmul::desc(src, wei, bias, dst) : dnnl::matmul::desc(src, wei, dst);
     dnnl::matmul::primitive_desc pd(desc, attr, eng);
     kernel = pd.impl_info_str();
     Prim p;
@@ -196,14 +192,14 @@ struct Bf16Products::Impl {
     const size_t need = pd.scratchpad_desc().get_size();
     if (need > scratch.size()) {
       scratch.resize(need);
-      for (auto& [key, other] : prims) other.args.at(DNNL_ARG_SCRATCHPAD).set_data_handle(scratch.data());
+      for (auto& [k, other] : prims) other.args.at(DNNL_ARG_SCRATCHPAD).set_data_handle(scratch.data());
     }
     p.args[DNNL_ARG_SRC] = dnnl::memory(pd.src_desc(), eng, DNNL_MEMORY_NONE);
     p.args[DNNL_ARG_WEIGHTS] = dnnl::memory(pd.weights_desc(), eng, DNNL_MEMORY_NONE);
     p.args[DNNL_ARG_DST] = dnnl::memory(pd.dst_desc(), eng, DNNL_MEMORY_NONE);
-    if (k.bias) p.args[DNNL_ARG_BIAS] = dnnl::memory(bias, eng, DNNL_MEMORY_NONE);
+    if (has_bias) p.args[DNNL_ARG_BIAS] = dnnl::memory(bias, eng, DNNL_MEMORY_NONE);
     p.args[DNNL_ARG_SCRATCHPAD] = dnnl::memory(pd.scratchpad_desc(), eng, scratch.data());
-    return prims.emplace(k, std::move(p)).first->second;
+    return prims.emplace(key, std::move(p)).first->second;
   }
 };
 
@@ -242,9 +238,7 @@ bool Bf16Products::linear(const float* x, int64_t M, int64_t K, int64_t ldx, con
                           int64_t N, float* y, int64_t ldy, Activation act) {
   Impl& m = *impl_;
   try {
-    const ShapeKey key{M, N, K, ldy, b != nullptr, act};
-    auto found = m.prims.find(key);
-    Impl::Prim& p = found != m.prims.end() ? found->second : m.prim_for(key);
+    Impl::Prim& p = m.prim_for(M, N, K, ldy, b != nullptr, act);
     const Impl::Packed* w = m.weight_for(W, N, K, &p.weights_desc);
     if (w == nullptr) return false;
     reserve(M, K);
@@ -279,24 +273,6 @@ class OmpThreads {
   int saved_;
 };
 
-struct AttnKey {
-  int64_t rows, keys, hd, width, ldo;
-  float scale;
-  bool operator==(const AttnKey& o) const noexcept {
-    return rows == o.rows && keys == o.keys && hd == o.hd && width == o.width && ldo == o.ldo && scale == o.scale;
-  }
-};
-struct AttnHash {
-  size_t operator()(const AttnKey& k) const noexcept {
-    uint64_t h = 1469598103934665603ull;
-    for (uint64_t v : {static_cast<uint64_t>(k.rows), static_cast<uint64_t>(k.keys), static_cast<uint64_t>(k.hd),
-                       static_cast<uint64_t>(k.width), static_cast<uint64_t>(k.ldo),
-                       static_cast<uint64_t>(float_bits(k.scale))}) {
-      h = (h ^ v) * 1099511628211ull;
-    }
-    return static_cast<size_t>(h);
-  }
-};
 }  // namespace
 
 struct Bf16Attention::Impl {
@@ -310,7 +286,7 @@ struct Bf16Attention::Impl {
   struct Prim {
     Product qk, pv;
   };
-  std::unordered_map<AttnKey, Prim, AttnHash> prims;
+  std::unordered_map<Key, Prim, KeyHash> prims;
   std::vector<Prim*> current;        // per block of the running call
   std::vector<QueryBlock> blocks;    // of the running call
   std::vector<dnnl::stream> streams;  // per slot
@@ -346,34 +322,34 @@ struct Bf16Attention::Impl {
     }
   }
 
-  Prim& prim_for(const AttnKey& k, size_t slots) {
-    auto it = prims.find(k);
+  // The primitives of a query block of `rows` queries against `keys` keys,
+  // heads of hd in rows of `width`, output rows of stride ldo. (Memory
+  // descriptors are built only when something is made: their dims are
+  // vectors, and the per-call path allocates nothing of its own.)
+  Prim& prim_for(int64_t rows, int64_t keys, int64_t hd, int64_t width, int64_t ldo, float scale, size_t slots) {
+    const Key key{{rows, keys, hd, width, ldo, static_cast<int64_t>(float_bits(scale))}};
+    auto it = prims.find(key);
+    if (it != prims.end() && it->second.qk.args.size() >= slots && it->second.pv.args.size() >= slots) {
+      return it->second;
+    }
+    // scores [rows, keys] = q [rows, hd] (row stride width) x k^T [hd, keys] (k rows of stride width)
+    const dnnl::memory::desc q({rows, hd}, dt::bf16, dims{width, 1});
+    const dnnl::memory::desc kt({hd, keys}, dt::bf16, dims{1, width});
+    const dnnl::memory::desc s({rows, keys}, dt::f32, dnnl::memory::format_tag::ab);
+    // out [rows, hd] (row stride ldo) = P [rows, keys] x v [keys, hd] (row stride width)
+    const dnnl::memory::desc pm({rows, keys}, dt::bf16, dnnl::memory::format_tag::ab);
+    const dnnl::memory::desc v({keys, hd}, dt::bf16, dims{width, 1});
+    const dnnl::memory::desc o({rows, hd}, dt::f32, dims{ldo, 1});
     if (it == prims.end()) {
       OmpThreads one(1);
-      // scores [rows, keys] = q [rows, hd] (row stride width) x k^T [hd, keys] (k rows of stride width)
-      const dnnl::memory::desc q({k.rows, k.hd}, dt::bf16, dims{k.width, 1});
-      const dnnl::memory::desc kt({k.hd, k.keys}, dt::bf16, dims{1, k.width});
-      const dnnl::memory::desc s({k.rows, k.keys}, dt::f32, dnnl::memory::format_tag::ab);
-      // out [rows, hd] (row stride ldo) = P [rows, keys] x v [keys, hd] (row stride width)
-      const dnnl::memory::desc pm({k.rows, k.keys}, dt::bf16, dnnl::memory::format_tag::ab);
-      const dnnl::memory::desc v({k.keys, k.hd}, dt::bf16, dims{k.width, 1});
-      const dnnl::memory::desc o({k.rows, k.hd}, dt::f32, dims{k.ldo, 1});
       Prim p;
-      p.qk = product(q, kt, s, k.scale);
+      p.qk = product(q, kt, s, scale);
       p.pv = product(pm, v, o, 1.0f);
-      it = prims.emplace(k, std::move(p)).first;
+      it = prims.emplace(key, std::move(p)).first;
     }
     Prim& p = it->second;
-    if (p.qk.args.size() < slots || p.pv.args.size() < slots) {
-      const dnnl::memory::desc q({k.rows, k.hd}, dt::bf16, dims{k.width, 1});
-      const dnnl::memory::desc kt({k.hd, k.keys}, dt::bf16, dims{1, k.width});
-      const dnnl::memory::desc s({k.rows, k.keys}, dt::f32, dnnl::memory::format_tag::ab);
-      const dnnl::memory::desc pm({k.rows, k.keys}, dt::bf16, dnnl::memory::format_tag::ab);
-      const dnnl::memory::desc v({k.keys, k.hd}, dt::bf16, dims{k.width, 1});
-      const dnnl::memory::desc o({k.rows, k.hd}, dt::f32, dims{k.ldo, 1});
-      bind(p.qk, q, kt, s, slots);
-      bind(p.pv, pm, v, o, slots);
-    }
+    bind(p.qk, q, kt, s, slots);
+    bind(p.pv, pm, v, o, slots);
     return p;
   }
 
@@ -404,7 +380,7 @@ void Bf16Attention::prepare(const Call& c, const QueryBlock* blocks, size_t coun
     m.blocks.assign(blocks, blocks + count);
     size_t scratch = 0, probs = 0;
     for (size_t i = 0; i < count; ++i) {
-      Impl::Prim& p = m.prim_for({blocks[i].rows, blocks[i].keys, c.head_dim, width, c.ldo, c.scale}, slots);
+      Impl::Prim& p = m.prim_for(blocks[i].rows, blocks[i].keys, c.head_dim, width, c.ldo, c.scale, slots);
       m.current[i] = &p;
       scratch = std::max({scratch, p.qk.scratch, p.pv.scratch});
       probs = std::max(probs, static_cast<size_t>(blocks[i].rows * blocks[i].keys));

@@ -73,14 +73,7 @@ struct QueryBlock {
 /// arguments and scratchpad.
 class Bf16Attention {
  public:
-  struct Call {
-    const float* q;
-    const float* k;
-    const float* v;
-    float* out;
-    int64_t ldq, ldk, ldv, ldo, batch, tq, tk, heads, head_dim;
-    float scale;
-  };
+  using Call = AttentionCall;  // (its mask is the loop's business)
   Bf16Attention();
   ~Bf16Attention();
   Bf16Attention(const Bf16Attention&) = delete;

@@ -170,6 +170,28 @@ enum class GemmPrecision {
 };
 const char* to_string(GemmPrecision p) noexcept;
 
+/// Attention operands unpacked as backend kernels take them (for backend
+/// implementations; Backend::unpack): sequence lengths from the views' rows,
+/// head_dim from their width.
+struct AttentionCall {
+  const float* q;
+  const float* k;
+  const float* v;
+  float* out;
+  int64_t ldq, ldk, ldv, ldo, batch, tq, tk, heads, head_dim;
+  float scale;
+  AttentionMask mask;
+};
+/// Rotary operands unpacked likewise.
+struct RopeCall {
+  float* x;
+  int64_t ldx, batch, tokens, first, heads, head_dim;
+  const float* cos;
+  const float* sin;
+  int64_t rot_dims;
+  RopePairing pairing;
+};
+
 class Backend {
  public:
   virtual ~Backend() = default;
@@ -313,30 +335,13 @@ class Backend {
                    MatrixView out);
 
  protected:
-  /// Attention and rotary operands unpacked as kernels take them: sequence
-  /// lengths from the views' rows, head_dim from their width.
-  struct AttentionCall {
-    const float* q;
-    const float* k;
-    const float* v;
-    float* out;
-    int64_t ldq, ldk, ldv, ldo, batch, tq, tk, heads, head_dim;
-    float scale;
-    AttentionMask mask;
-  };
+  /// Attention and rotary operands unpacked as kernels take them
+  /// (AttentionCall, RopeCall above).
   static AttentionCall unpack(ConstMatrixView q, ConstMatrixView k, ConstMatrixView v, const AttentionParams& p,
                               MatrixView out) noexcept {
     return {q.data, k.data, v.data, out.data, q.ld, k.ld, v.ld, out.ld, p.batch, q.rows / p.batch, k.rows / p.batch,
             p.heads, q.cols / p.heads, p.scale, p.mask};
   }
-  struct RopeCall {
-    float* x;
-    int64_t ldx, batch, tokens, first, heads, head_dim;
-    const float* cos;
-    const float* sin;
-    int64_t rot_dims;
-    RopePairing pairing;
-  };
   static RopeCall unpack(MatrixView x, const RopeParams& p) noexcept {
     return {x.data, x.ld, p.batch, x.rows / p.batch, p.first, p.heads, x.cols / p.heads, p.cos, p.sin, p.rot_dims,
             p.pairing};
