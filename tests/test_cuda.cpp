@@ -10,8 +10,9 @@
 //
 // Every test skips, saying why, when no usable CUDA device is present (or
 // the build has no CUDA): they run on a GPU host through tools/gpu-check.sh.
-// Self-contained (no tests/support.hpp) so that the engine-only build of
-// that script (PP_ENGINE_ONLY, target pp_cuda_tests) compiles it too.
+// It uses support_core.hpp only (no DDS: tests/support.hpp) so that the
+// engine-only build of that script (PP_ENGINE_ONLY, target pp_cuda_tests)
+// compiles it too.
 
 #include <gtest/gtest.h>
 
@@ -26,6 +27,7 @@
 #include "pp/engine/backend.hpp"
 #include "pp/engine/cuda_backend.hpp"
 #include "pp/util/error.hpp"
+#include "support_core.hpp"
 
 namespace {
 
@@ -68,13 +70,7 @@ const char* kind_name(Kind k) {
   return "?";
 }
 
-std::vector<float> uniform(size_t n, uint32_t seed, float lo = -1.0f, float hi = 1.0f) {
-  std::mt19937 gen(seed);
-  std::uniform_real_distribution<float> d(lo, hi);
-  std::vector<float> v(n);
-  for (auto& x : v) x = d(gen);
-  return v;
-}
+using pp::test::uniform;
 
 // The CPU reference and the CUDA backend under test, with upload/download.
 struct Pair {

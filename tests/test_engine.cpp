@@ -540,13 +540,7 @@ using pp::engine::Activation;
 using pp::engine::ConstMatrixView;
 using pp::engine::MatrixView;
 
-std::vector<float> uniform(int64_t n, uint32_t seed, float lo = -1.0f, float hi = 1.0f) {
-  std::mt19937 rng(seed);
-  std::uniform_real_distribution<float> d(lo, hi);
-  std::vector<float> v(static_cast<size_t>(n));
-  for (auto& x : v) x = d(rng);
-  return v;
-}
+using pp::test::uniform;
 
 // y = act(x W^T + b) on `be` with W (and b) in its memory, x and y views of
 // row stride K + xpad and N + ypad; returns y (the padding must stay 7).
